@@ -1,0 +1,1 @@
+"""Real device drivers (vendor SDKs imported lazily inside each module)."""

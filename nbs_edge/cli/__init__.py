@@ -1,0 +1,1 @@
+"""The ``nbs-edge`` command line (typer): one module per command group."""

@@ -1,0 +1,49 @@
+"""Root typer app. Command groups live in their own modules and are attached here."""
+
+from __future__ import annotations
+
+import importlib
+
+import typer
+
+from nbs_edge.errors import NbsEdgeError
+
+app = typer.Typer(name="nbs-edge", help="Next Best Sense edge runtime.", no_args_is_help=True,
+                  pretty_exceptions_enable=False)
+
+# (module, attribute, group name or None for top-level commands registered by the module itself)
+_GROUPS: list[tuple[str, str | None]] = [
+    ("nbs_edge.cli.config_cmd", "config"),
+    ("nbs_edge.cli.devices_cmd", None),
+    ("nbs_edge.cli.record_cmd", "record"),
+    ("nbs_edge.cli.sim_cmd", "sim"),
+    ("nbs_edge.cli.plan_cmd", "plan"),
+    ("nbs_edge.cli.run_cmd", None),
+    ("nbs_edge.cli.demo_cmd", None),
+]
+
+
+def _attach() -> None:
+    for module_name, group in _GROUPS:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name == module_name:
+                continue  # group not built yet
+            raise
+        if group is None:
+            module.register(app)
+        else:
+            app.add_typer(module.app, name=group)
+
+
+_attach()
+
+
+def main() -> None:
+    """Console entry point: typed errors become one clear line and exit code 2."""
+    try:
+        app()
+    except NbsEdgeError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise SystemExit(2) from None

@@ -1,0 +1,86 @@
+"""One exception tree for the whole runtime.
+
+Every error says what was wrong and where (device id, file, field). Vendor exceptions are
+translated into these at the driver boundary and never escape a worker thread.
+"""
+
+from __future__ import annotations
+
+
+class NbsEdgeError(Exception):
+    """Root of every error nbs-edge raises on purpose."""
+
+
+class DeviceUnavailableError(NbsEdgeError):
+    """A device (or its SDK) is not present: not found, unplugged, SDK not installed."""
+
+
+class DeviceInitError(NbsEdgeError):
+    """A device was found but could not be configured or started."""
+
+
+class DeviceOperationError(NbsEdgeError):
+    """A running device failed an operation (move refused, stream broke, fault raised)."""
+
+
+class DeviceTimeoutError(DeviceOperationError, TimeoutError):
+    """An operation did not complete within its budget (also a builtin TimeoutError)."""
+
+
+class NotConnectedError(DeviceOperationError):
+    """A device method was called before connect() or after close()."""
+
+
+class StaleReadingError(DeviceOperationError):
+    """`latest(max_age)` found no reading, or only one older than max_age."""
+
+
+class ArmFaultError(DeviceOperationError):
+    """The arm reported a fault or an emergency stop."""
+
+
+class ProtocolError(NbsEdgeError):
+    """Malformed bytes on a wire protocol (Kortex frames, serial lines)."""
+
+
+class ConfigError(NbsEdgeError, ValueError):
+    """A config file or value is invalid; the message names the dotted path."""
+
+
+class DataError(NbsEdgeError, ValueError):
+    """Bad data: NaN depth, wrong image shape or dtype, corrupt or incomplete recording."""
+
+
+class MissingTopicsError(DataError):
+    """A recording lacks topics a consumer needs."""
+
+    def __init__(self, path: str, missing: list[str]) -> None:
+        self.path = path
+        self.missing = sorted(missing)
+        super().__init__(f"{path}: missing required topics: {', '.join(self.missing)}")
+
+
+class MissingExtraError(DeviceUnavailableError):
+    """A vendor SDK is not installed; the message names the extra that provides it."""
+
+    def __init__(self, what: str, package: str, extra: str) -> None:
+        self.package = package
+        self.extra = extra
+        super().__init__(f"{what} needs the '{package}' package: pip install 'nbs-edge[{extra}]'")
+
+
+__all__ = [
+    "ArmFaultError",
+    "ConfigError",
+    "DataError",
+    "DeviceInitError",
+    "DeviceOperationError",
+    "DeviceTimeoutError",
+    "DeviceUnavailableError",
+    "MissingExtraError",
+    "MissingTopicsError",
+    "NbsEdgeError",
+    "NotConnectedError",
+    "ProtocolError",
+    "StaleReadingError",
+]

@@ -1,0 +1,1 @@
+"""Twins of every device and the synthetic worlds they render (mock-hardware mode)."""
