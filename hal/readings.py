@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 from nbs_edge.hal.errors import DataError
@@ -96,7 +96,7 @@ class TactileFrame:
         _check_pose("TactileFrame", "T_base_sensor", self.T_base_sensor)
 
 
-class ArmMode(str, Enum):
+class ArmMode(StrEnum):
     """Coarse arm state, common to every arm backend."""
 
     IDLE = "idle"
@@ -127,7 +127,7 @@ class ArmState:
         return self.mode in (ArmMode.FAULT, ArmMode.ESTOP) or bool(self.faults)
 
 
-class SafetyEventKind(str, Enum):
+class SafetyEventKind(StrEnum):
     ESTOP_PRESSED = "estop_pressed"
     ESTOP_RELEASED = "estop_released"
     BUTTON = "button"
