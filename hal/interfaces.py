@@ -10,9 +10,9 @@ from __future__ import annotations
 from typing import Protocol, runtime_checkable
 
 import numpy as np
-from nbs_edge.hal.readings import ArmState, RgbdFrame, SafetyEvent, TactileFrame
 
 from nbs_edge.geometry import PinholeCamera
+from nbs_edge.hal.readings import ArmState, RgbdFrame, SafetyEvent, TactileFrame
 
 
 @runtime_checkable

@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
-from nbs_edge.hal.errors import DataError
 
 from nbs_edge.geometry import FisheyeCamera, PinholeCamera
+from nbs_edge.hal.errors import DataError
 
 
 @dataclass(frozen=True)

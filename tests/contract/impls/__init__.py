@@ -1,0 +1,6 @@
+"""Device factories for the HAL contract suites: one module per family of implementations.
+
+Each module defines any of ``CAMERAS``, ``TACTILES``, ``ARMS``, ``SAFETY``: lists of
+``(name, factory)``. ``factory()`` returns either an unconnected device, or an async context
+manager that yields one (for backends that need a server running in the same event loop).
+"""
