@@ -24,7 +24,7 @@ test: setup lint
 	$(PY) -m pytest -q
 
 demo: setup
-	$(VENV)/bin/nbs-edge demo
+	$(VENV)/bin/nbs-edge run --mock --config examples/demo.toml --out runs/demo-$$(date +%Y%m%d-%H%M%S)
 
 bench: setup
 	$(PY) -m bench.all

@@ -49,6 +49,8 @@ class TactileConfig(Section):
     id: str = Field("tactile0", description="device id")
     device_path: str | None = Field(None, description="stable V4L2 path, e.g. /dev/v4l/by-id/...")
     calibration_file: str | None = Field(None, description="per-sensor DenseTact calibration JSON")
+    fps: float = Field(30.0, gt=0, description="DenseTact capture rate (Hz); file sources are paced at it")
+    allow_index_path: bool = Field(False, description="accept /dev/videoN paths (they change between boots)")
     replay_file: str | None = None
     options: dict[str, Any] = Field(default_factory=dict)
 
@@ -137,12 +139,51 @@ class SimSensorConfig(Section):
     exposure_jitter: float = Field(0.03, ge=0, description="relative exposure change per frame")
     pose_noise_trans_m: float = Field(0.003, ge=0, description="reported camera pose translation error std")
     pose_noise_rot_deg: float = Field(0.3, ge=0, description="reported camera pose rotation error std")
+    depth_quantization_m: float = Field(0.001, ge=0, description="depth is rounded to multiples of this (0 = off)")
+    depth_min_m: float = Field(0.1, ge=0, description="no depth closer than this")
+    depth_max_m: float = Field(6.0, gt=0, description="no depth farther than this")
+    specular_depth: Literal["mirror", "hole", "true"] = Field(
+        "mirror", description="depth on specular objects: mirror image (wrong), hole, or the true surface")
+
+
+class SimMonoDepthConfig(Section):
+    scale_std: float = Field(0.12, ge=0, description="per-segment depth scale error s_i ~ 1 + N(0, std)")
+    shift_std_m: float = Field(0.04, ge=0, description="per-segment depth shift error t_i ~ N(0, std) (m)")
+    blur_sigma_px: float = Field(1.0, ge=0, description="Gaussian blur of the inverse depth (px)")
+    noise_std: float = Field(0.002, ge=0, description="relative multiplicative noise on the inverse depth")
+    far_m: float = Field(10.0, gt=0, description="depth assumed where nothing is hit")
+
+
+class SimMaskConfig(Section):
+    over_segmentation_rate: float = Field(0.1, ge=0, le=1, description="P(an instance is split in two)")
+    under_segmentation_rate: float = Field(0.1, ge=0, le=1, description="P(a touching pair of instances is merged)")
+    spurious_per_view: float = Field(0.5, ge=0, description="mean number of spurious masks per view (Poisson)")
+    ragged_edge_px: float = Field(1.0, ge=0, description="amplitude of the boundary jitter (px)")
+    min_area_px: int = Field(30, ge=1, description="instances smaller than this get no mask")
+
+
+class SimTactileConfig(Section):
+    gel_radius_m: float = Field(0.015, gt=0, description="radius of the hemispherical gel")
+    image_size_px: int = Field(96, gt=8, description="square fisheye image side")
+    fov_deg: float = Field(180.0, gt=0, le=200, description="fisheye field of view across the image")
+    max_compression: float = Field(0.8, gt=0, le=1, description="the gel cannot be squeezed below (1 - this) R")
+    elasticity_px: float = Field(1.5, ge=0, description="Gaussian smoothing of the gel deformation (px)")
+    fps: float = Field(30.0, gt=0, description="stream rate (Hz)")
+    T_tcp_sensor: list[list[float]] = Field(
+        default_factory=lambda: [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.03],
+                                 [0.0, 0.0, 0.0, 1.0]],
+        description="gel centre pose in the end_effector_link frame (z = the gel's axis)")
 
 
 class SimConfig(Section):
     sensor: SimSensorConfig = Field(default_factory=SimSensorConfig)
+    mono: SimMonoDepthConfig = Field(default_factory=SimMonoDepthConfig)
+    masks: SimMaskConfig = Field(default_factory=SimMaskConfig)
+    tactile: SimTactileConfig = Field(default_factory=SimTactileConfig)
     realtime_moves: bool = Field(True, description="sim arm moves take the time the Gen3 would need")
     move_speed_scale: float = Field(1.0, gt=0, description="speed-up factor for sim moves")
+    camera_fov_deg: float = Field(60.0, gt=0, lt=180, description="sim camera horizontal field of view")
+    state_rate_hz: float = Field(50.0, gt=0, description="sim arm state publication rate")
 
 
 # --------------------------------------------------------------------------- splatting and training
@@ -199,6 +240,7 @@ class SplatConfig(Section):
     background: tuple[float, float, float] = (0.0, 0.0, 0.0)
     random_background: bool = False
     torch_threads: int = Field(2, gt=0)
+    lpips_weights: str | None = Field(None, description="local TorchScript LPIPS file; None = LPIPS skipped")
 
 
 class TrainConfig(Section):
@@ -221,6 +263,15 @@ class MonoDepthConfig(Section):
     std: tuple[float, float, float] = (0.229, 0.224, 0.225)
     output_kind: Literal["relative_inverse", "metric"] = "relative_inverse"
     providers: list[str] = Field(default_factory=lambda: ["CPUExecutionProvider"])
+    output_name: str | None = Field(None, description="model output holding depth (default: the first)")
+    resize: Literal["stretch", "letterbox"] = Field(
+        "stretch", description="stretch to input_size (Depth Anything) or keep aspect and pad (Metric3D)")
+    pad_value: tuple[float, float, float] = Field((0.485, 0.456, 0.406), description="letterbox fill, RGB 0-1")
+    canonical_focal_px: float | None = Field(
+        None, gt=0, description="metric models trained at one focal (Metric3D: 1000): depth *= fx_input / this")
+    fallback_inpaint_radius_px: int = Field(5, gt=0, description="fallback: cv2.inpaint radius for holes")
+    fallback_sigma_m: float = Field(0.02, gt=0, description="fallback: bilateral filter depth sigma (m)")
+    fallback_sigma_px: float = Field(3.0, gt=0, description="fallback: bilateral filter spatial sigma (px)")
 
 
 class MaskConfig(Section):
@@ -232,6 +283,14 @@ class MaskConfig(Section):
     stability_score_thresh: float = Field(0.92, ge=0, le=1)
     nms_iou_thresh: float = Field(0.7, ge=0, le=1)
     providers: list[str] = Field(default_factory=lambda: ["CPUExecutionProvider"])
+    points_per_batch: int = Field(64, gt=0, description="SAM2 prompts per decoder call")
+    stability_offset: float = Field(1.0, gt=0, description="logit offset of the SAM stability score")
+    min_area_px: int = Field(20, ge=0, description="drop masks smaller than this (px)")
+    fallback_scale: float = Field(200.0, gt=0, description="fallback: felzenszwalb scale")
+    fallback_sigma: float = Field(0.8, ge=0, description="fallback: felzenszwalb pre-smoothing")
+    fallback_depth_jump: float = Field(0.05, ge=0, description="fallback: relative depth step that splits a segment (0 = off)")
+    object_depth_margin_m: float = Field(0.03, ge=0, description="object mask: depth gate around the object")
+    grabcut_iterations: int = Field(3, ge=0, description="object mask fallback: GrabCut iterations (0 = off)")
 
 
 class AlignmentConfig(Section):
@@ -239,6 +298,7 @@ class AlignmentConfig(Section):
     robust: Literal["none", "huber"] = "huber"
     huber_delta_m: float = Field(0.01, gt=0)
     specular_object: bool = Field(False, description="object takes the background fit (mirror-like)")
+    irls_iterations: int = Field(30, gt=0, description="max IRLS iterations of the Huber fits")
 
 
 class LiftingConfig(Section):
@@ -269,6 +329,8 @@ class FisherConfig(Section):
     reduction: Literal["per_parameter", "per_gaussian"] = "per_parameter"
     hutchinson_probes: int = Field(8, gt=0)
     batch_k: int = Field(1, gt=0, description="views chosen per selection (greedy)")
+    method: Literal["auto", "exact", "gram", "hutchinson"] = Field(
+        "auto", description="Hessian method: auto = kernel Gram mode if built, Hutchinson on GPU, else exact torch")
 
     model_config = ConfigDict(extra="forbid", validate_assignment=True, populate_by_name=True)
 
@@ -304,6 +366,7 @@ class SupervisorConfig(Section):
     capture_retries: int = Field(2, ge=0)
     health_period_s: float = Field(1.0, gt=0)
     shutdown_timeout_s: float = Field(10.0, gt=0, description="bounded time for SIGTERM cleanup")
+    heldout_views: int = Field(8, ge=0, description="twins only: held-out views for evaluation (never trained on)")
     out_dir: str = Field("runs", description="sessions are written under this folder")
 
 

@@ -55,6 +55,7 @@ BACKENDS: list[Backend] = [
     Backend("arm", "mcap_replay", "nbs_edge.sims.replay:McapReplayArm", "arm replay over recorded poses"),
     Backend("arm", "kortex", "nbs_edge.drivers.kinova.arm:KortexArm", "Kinova Gen3 over Kortex TCP/UDP",
             None, None, True),
+    Backend("safety", "sim", "nbs_edge.sims.safety_twin:TwinSafetyIO", "serial driver on a loopback e-stop box twin"),
     Backend("safety", "serial", "nbs_edge.drivers.safety_serial:SerialSafetyIO", "serial e-stop box (pyserial)",
             "serial", None, True),
 ]
@@ -111,3 +112,35 @@ def probe(backend: Backend) -> ProbeResult:
         return probe_fn()
     except Exception as exc:  # noqa: BLE001
         return ProbeResult(False, f"probe failed: {type(exc).__name__}: {exc}")
+
+
+# runtime support of twins (prior-simulator truth, held-out views): by camera type
+_SUPPORT = {"sim": "nbs_edge.sims.runtime_support:SimSupport",
+            "mcap_replay": "nbs_edge.sims.runtime_support:ReplaySupport"}
+
+
+def runtime_support(cfg: Any, context: dict[str, Any]) -> Any | None:
+    """The twin's runtime support for ``cfg.camera.type``, or None for real devices."""
+    target = _SUPPORT.get(cfg.camera.type)
+    if target is None:
+        return None
+    module_name, _, cls_name = target.partition(":")
+    return getattr(importlib.import_module(module_name), cls_name).from_config(cfg, context)
+
+
+
+# sims modules behind the `nbs-edge sim` commands and the demo's default capture
+_SIM_TOOLS = ("capture", "scenes", "kortex_server")
+
+
+def sim_tool(name: str) -> Any:
+    """``nbs_edge.sims.<name>`` for CLI tooling (``capture``: write_capture/default_capture, ``scenes``), lazily."""
+    if name not in _SIM_TOOLS:
+        raise ConfigError(f"unknown sim tool '{name}'; known: {', '.join(_SIM_TOOLS)}")
+    return importlib.import_module(f"nbs_edge.sims.{name}")
+
+
+def sim_tool(name: str) -> Any:
+    """A twin-side module (``nbs_edge.sims.<name>``) for the CLI's sim tools (capture, Kortex twin server)."""
+    return importlib.import_module(f"nbs_edge.sims.{name}")
+

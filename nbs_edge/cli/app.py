@@ -19,7 +19,6 @@ _GROUPS: list[tuple[str, str | None]] = [
     ("nbs_edge.cli.sim_cmd", "sim"),
     ("nbs_edge.cli.plan_cmd", "plan"),
     ("nbs_edge.cli.run_cmd", None),
-    ("nbs_edge.cli.demo_cmd", None),
 ]
 
 

@@ -1,0 +1,72 @@
+"""Shared benchmark helpers: repeated timing with medians, peak RSS, JSON results, thread setup."""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+RESULTS_DIR = Path(__file__).resolve().parent / "results"
+
+
+def set_threads(threads: int | None = None) -> int:
+    """Use the same thread count for torch intra-op and OpenMP (default: all cores, usually 2 here)."""
+    import torch
+
+    n = threads or os.cpu_count() or 1
+    os.environ.setdefault("OMP_NUM_THREADS", str(n))
+    torch.set_num_threads(n)
+    return n
+
+
+def time_runs(fn: Callable[[], object], runs: int, warmup: int = 1, max_seconds: float | None = None) -> list[float]:
+    """Wall time of ``fn()`` in ms for ``runs`` calls after ``warmup`` calls (stops early past max_seconds)."""
+    for _ in range(warmup):
+        fn()
+    times: list[float] = []
+    start = time.perf_counter()
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+        if max_seconds is not None and time.perf_counter() - start > max_seconds and len(times) >= 3:
+            break
+    return times
+
+
+def median(values: list[float]) -> float:
+    return float(statistics.median(values))
+
+
+def reset_peak_rss() -> bool:
+    """Reset the kernel's peak-RSS counter (Linux /proc/self/clear_refs); False where unsupported."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+        return True
+    except OSError:
+        return False
+
+
+def peak_rss_mb() -> float:
+    """Peak resident set size of this process in MiB (since the last reset_peak_rss where supported)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def write_results(name: str, rows: list[dict]) -> Path:
+    """Write rows to bench/results/<name>.json (atomically) and return the path."""
+    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
+    path = RESULTS_DIR / f"{name}.json"
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(rows, indent=2) + "\n")
+    tmp.replace(path)
+    return path

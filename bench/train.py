@@ -1,0 +1,137 @@
+"""Training throughput: steps/s of the full NBS step (render + every loss + backward + Adam + densify).
+
+    python -m bench.train [--quick] [--threads 2] [--no-reference]
+
+Scene: N random Gaussians filling a ball of radius 0.5 m (about 30 Gaussians over an average object
+pixel), seen by 8 cameras on an orbit at 1 m, 128x128; targets (image, depth, mono depth, object
+mask) are renders of that scene. The trained model starts from the scene with jittered means and
+grey colours. One view per step, full loss set (0.8 L1 + 0.2 (1 - SSIM), Pearson depth, depth TV,
+scale regulariser every 10 steps, normal loss, flattening, mask BCE, camera corrections), SH up to
+degree 3 (degree 1 active from step 10), densification on (refinement every 25 steps, capped at
+1.2 N). Writes bench/results/train.json: a list of {backend, gaussians, width, height, steps_per_s,
+peak_rss_mb, ...}.
+
+OpenMP worker threads that spin after each parallel region starve the main thread on this 2-core
+machine, so the benchmark defaults to ``OMP_WAIT_POLICY=PASSIVE`` (set before torch is imported;
+override it in the environment to compare).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import argparse  # noqa: E402
+import math  # noqa: E402
+
+import torch  # noqa: E402
+from rich.console import Console  # noqa: E402
+from rich.table import Table  # noqa: E402
+
+from bench.common import median, peak_rss_mb, reset_peak_rss, set_threads, time_runs, write_results  # noqa: E402
+from nbs_edge.config import SplatConfig, TrainConfig  # noqa: E402
+from nbs_edge.geometry import PinholeCamera  # noqa: E402
+from nbs_edge.splat.model import Gaussians  # noqa: E402
+from nbs_edge.splat.trainer import Trainer  # noqa: E402
+from nbs_edge.splat.views import TrainingView, orbit_poses  # noqa: E402
+
+SIZES = [10_000, 20_000]
+WIDTH = HEIGHT = 128
+VIEWS = 8
+COVERAGE = 30.0
+
+
+def make_scene(n: int, seed: int = 0) -> tuple[Gaussians, list[TrainingView]]:
+    """Ground-truth Gaussians and the 8 rendered training views (image, depth, mono depth, mask)."""
+    g = torch.Generator().manual_seed(seed)
+    dirs = torch.nn.functional.normalize(torch.randn(n, 3, generator=g), dim=-1)
+    means = 0.5 * dirs * torch.rand(n, 1, generator=g) ** (1 / 3)
+    cam = PinholeCamera.from_fov(WIDTH, HEIGHT, 60)
+    object_px = math.pi * (cam.fx * 0.5 / 1.0) ** 2
+    sigma = math.sqrt(COVERAGE * object_px / (4 * math.pi * n)) / cam.fx
+    scales = sigma * torch.exp(0.3 * torch.randn(n, 3, generator=g))
+    gt = Gaussians.create(means, scales, torch.randn(n, 4, generator=g), 0.2 + 0.7 * torch.rand(n, generator=g),
+                          torch.rand(n, 3, generator=g), torch.where(means[:, :1] > 0, 4.0, -4.0))
+    views = []
+    with torch.no_grad():
+        for i, T in enumerate(orbit_poses(VIEWS, 0.9, 0.45)):
+            v = TrainingView(torch.zeros(HEIGHT, WIDTH, 3), cam, T)
+            out = gt.render(v.raster_camera)
+            depth = torch.where(out.alpha > 0.5, out.depth_normalized, torch.zeros_like(out.alpha))
+            views.append(TrainingView(out.color[..., :3].clamp(0, 1), cam, T, depth=depth,
+                                      mono_depth=torch.where(depth > 0, 0.7 * depth + 0.1, depth),
+                                      object_mask=(out.color[..., 3] > 0).float(), name=f"bench{i}"))
+    return gt, views
+
+
+def make_trainer(gt: Gaussians, views: list[TrainingView], backend: str, threads: int) -> Trainer:
+    g = torch.Generator().manual_seed(1)
+    n = gt.num_gaussians
+    init = Gaussians.create(gt.means.detach() + 0.01 * torch.randn(n, 3, generator=g), gt.scales.detach(),
+                            gt.quats.detach(), 0.5, sh_degree=3)
+    cfg = TrainConfig(steps=3000)
+    cfg.losses.depth_tv = 2.0
+    cfg.losses.flatten = 0.01
+    cfg.densify.warmup_steps = 20
+    cfg.densify.every = 25
+    cfg.densify.max_gaussians = int(1.2 * n)
+    splat = SplatConfig(sh_degree=3, sh_increase_every=10, torch_threads=threads)
+    return Trainer(init, views, cfg, splat, backend=backend)
+
+
+def run_case(n: int, backend: str, steps: int, threads: int, scene) -> dict:
+    gt, views = scene
+    trainer = make_trainer(gt, views, backend, threads)
+    reset_peak_rss()
+    sizes: list[int] = []
+
+    def one() -> None:
+        sizes.append(trainer.step().num_gaussians)
+
+    times = time_runs(one, runs=steps, warmup=3, max_seconds=20.0)
+    ms = median(times)
+    return {"backend": backend, "gaussians": n, "width": WIDTH, "height": HEIGHT, "steps_per_s": 1e3 / ms,
+            "step_ms": ms, "runs": len(times), "gaussians_mean": sum(sizes) / len(sizes),
+            "gaussians_final": trainer.model.num_gaussians, "peak_rss_mb": peak_rss_mb(),
+            "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "")}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer steps (same cases), under a minute")
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--no-reference", action="store_true", help="skip the slow pure-torch reference")
+    args = ap.parse_args()
+    threads = set_threads(args.threads)
+    console = Console()
+    rows = []
+    for n in SIZES:
+        scene = make_scene(n)
+        backends = ["kernel"] + ([] if args.no_reference else ["reference"])
+        for backend in backends:
+            steps = (30 if args.quick else 150) if backend == "kernel" else (3 if args.quick else 8)
+            rows.append(run_case(n, backend, steps, threads, scene))
+            r = rows[-1]
+            console.print(f"{backend:9s} N={n:6d} {r['steps_per_s']:7.2f} steps/s  ({r['step_ms']:.1f} ms, "
+                          f"{r['runs']} runs, N mean {r['gaussians_mean']:.0f}, peak RSS {r['peak_rss_mb']:.0f} MB)")
+    table = Table(title=f"bench.train: full NBS step, {WIDTH}x{HEIGHT}, {VIEWS} views, {threads} threads")
+    for col in ("backend", "gaussians", "steps/s", "ms/step", "vs reference", "peak RSS MB"):
+        table.add_column(col)
+    for r in rows:
+        ref = next((x for x in rows if x["backend"] == "reference" and x["gaussians"] == r["gaussians"]), None)
+        ratio = f"{r['steps_per_s'] / ref['steps_per_s']:.1f}x" if ref else "-"
+        table.add_row(r["backend"], str(r["gaussians"]), f"{r['steps_per_s']:.2f}", f"{r['step_ms']:.1f}", ratio,
+                      f"{r['peak_rss_mb']:.0f}")
+    console.print(table)
+    k10 = next(r for r in rows if r["backend"] == "kernel" and r["gaussians"] == 10_000)
+    k20 = next(r for r in rows if r["backend"] == "kernel" and r["gaussians"] == 20_000)
+    console.print(f"target >= 15 steps/s at 10k: {k10['steps_per_s']:.1f} "
+                  f"({'met' if k10['steps_per_s'] >= 15 else 'NOT met'}); peak RSS < 1500 MB at 20k: "
+                  f"{k20['peak_rss_mb']:.0f} MB ({'met' if k20['peak_rss_mb'] < 1500 else 'NOT met'})")
+    path = write_results("train", rows)
+    console.print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

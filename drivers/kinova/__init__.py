@@ -1,0 +1,1 @@
+"""Kinova Gen3 over the Kortex TCP/UDP protocol: codec, asyncio client, HAL arm."""

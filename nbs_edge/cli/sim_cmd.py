@@ -1,0 +1,60 @@
+"""`nbs-edge sim ...`: synthetic scenes and posed captures (more sim commands attach to ``app``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from nbs_edge import registry
+from nbs_edge.config import load_config
+from nbs_edge.errors import ConfigError, NbsEdgeError
+
+app = typer.Typer(help="Simulated robot cell: scenes and posed captures.", no_args_is_help=True)
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'160x120' -> (160, 120); ConfigError otherwise."""
+    w, sep, h = text.lower().partition("x")
+    if not sep or not w.isdigit() or not h.isdigit() or int(w) <= 0 or int(h) <= 0:
+        raise ConfigError(f"--size: expected WIDTHxHEIGHT such as 160x120, got {text!r}")
+    return int(w), int(h)
+
+
+@app.command("capture")
+def capture(
+    out: Path = typer.Option(..., "--out", "-o", help="MCAP file to write"),
+    scene: str = typer.Option("bunny", "--scene", help="built-in scene: bunny, table, mirror-like, procedural"),
+    views: int = typer.Option(6, "--views", "-n", min=1, help="training views"),
+    eval_views: int = typer.Option(34, "--eval-views", min=0, help="held-out evaluation views (ground truth only)"),
+    seed: int = typer.Option(0, "--seed", help="scene, pose and noise seed"),
+    size: str = typer.Option("160x120", "--size", help="image size WIDTHxHEIGHT"),
+    config: Path | None = typer.Option(None, "--config", "-c", help="TOML config (defaults when absent)"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar"),
+    preview: Path | None = typer.Option(None, "--preview", help="also write a PNG contact sheet of the first views"),
+) -> None:
+    """Render a posed capture of a sim scene (training views + /gt ground truth + held-out eval views)."""
+    try:
+        width, height = parse_size(size)
+        cfg = load_config(config, {"camera": {"width": width, "height": height}})
+        # unknown names fail here, listing the known ones
+        registry.sim_tool("scenes").build_scene(scene, seed, cfg.scene.object_center)
+        summary = registry.sim_tool("capture").write_capture(cfg, out, views, eval_views, scene=scene, seed=seed,
+                                                             progress=not quiet, preview=preview)
+    except NbsEdgeError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(f"{summary.path}: {summary.train_views} training + {summary.eval_views} eval views of "
+               f"'{summary.scene}' (seed {summary.seed}) in {summary.seconds:.1f} s")
+
+
+@app.command("scenes")
+def scenes() -> None:
+    """List the built-in scenes."""
+    for name in registry.sim_tool("scenes").known_scenes():
+        typer.echo(name)
+
+
+from nbs_edge.cli.sim_kortex_cmd import register as _register_kortex  # noqa: E402
+
+_register_kortex(app)

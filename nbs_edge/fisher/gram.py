@@ -1,0 +1,125 @@
+"""Per-Gaussian Gram matrices of one view's per-pixel derivatives (FISHERRF.md "Closed forms").
+
+Screen-space parameters per Gaussian: s = (mean2d x, mean2d y, conic a, conic b, conic c, opacity)
+and, for depth, its camera z. For every pixel p that Gaussian i reaches,
+
+    dC_pk/ds_i = dC_pk/dalpha_ip * q_ip,   q_ip = dalpha_ip/ds_i,   dD_p/dz_i = w_ip
+
+so one view's exact Gauss-Newton diagonal in s-space needs only the Grams
+
+    rgb   [N, 6, 6] = sum_p u_ip q q^T,  u = sum_k (dC_pk/dalpha)^2 (per_channel) or (sum_k dC_pk/dalpha)^2
+    depth [N, 7, 7] = sum_p g g^T,        g = (dD_p/dalpha q, w_ip)
+    w2    [N]       = sum_p w_ip^2        (colour coefficients: dC_pk/dc_ik = w_ip)
+
+``gram_torch`` computes them with the reference rasterizer's exact tiling, masks and cut-offs (so it
+matches autograd through ``backend="reference"``); a compiled Gram mode of the kernel returns the
+same ``GramStats`` from the same arguments and plugs in behind ``hessian.exact_hessian``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from nbs_edge.errors import DataError
+from nbs_edge.splat.binning import TileBins
+from nbs_edge.splat.reference import ALPHA_MAX, ALPHA_MIN, T_STOP, tile_pixel_centres
+
+VARIANTS = ("per_channel", "channel_sum")
+CHUNK_ELEMENTS = 1 << 19  # bound on tiles * longest tile * 256 per chunk (memory ~ 12 tensors of that size)
+
+
+@dataclass
+class GramStats:
+    """s-space Grams of one view (see module docstring)."""
+
+    rgb: Tensor  # [N, 6, 6]
+    depth: Tensor  # [N, 7, 7]
+    w2: Tensor  # [N]
+
+
+def _chunks(tiles: Tensor, lengths: list[int], bound: int) -> list[tuple[Tensor, int]]:
+    """Tiles sorted by ascending length -> runs whose padded size (count * longest * 256) stays <= bound."""
+    chunks, start = [], 0
+    for end in range(1, len(lengths) + 1):
+        if end == len(lengths) or (end - start + 1) * lengths[end] * 256 > bound:
+            chunks.append((tiles[start:end], lengths[end - 1]))
+            start = end
+    return chunks
+
+
+def gram_torch(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tensor, depths: Tensor,
+               bins: TileBins, background: Tensor | None = None, variant: str = "per_channel") -> GramStats:
+    """means2d [N,2], conics [N,3], opacities [N], colors [N,C], depths [N], bins -> GramStats (no autograd)."""
+    if variant not in VARIANTS:
+        raise DataError(f"gram: variant must be one of {VARIANTS}, got {variant!r}")
+    N, C = colors.shape
+    dtype = colors.dtype
+    bg = torch.zeros(C, dtype=dtype) if background is None else background.to(dtype)
+    out = GramStats(rgb=colors.new_zeros(N, 6, 6), depth=colors.new_zeros(N, 7, 7), w2=colors.new_zeros(N))
+    offsets = bins.tile_offsets.long()
+    counts = offsets[1:] - offsets[:-1]
+    tiles = torch.nonzero(counts > 0).squeeze(1)
+    if tiles.numel() == 0:
+        return out
+    tiles = tiles[torch.argsort(counts[tiles], stable=True)]
+    features = torch.cat([colors, depths[:, None].to(dtype)], dim=1)  # [N, C + 1]
+    bg_f = torch.cat([bg, bg.new_zeros(1)])
+    with torch.no_grad():
+        for chunk, k_max in _chunks(tiles, counts[tiles].tolist(), CHUNK_ELEMENTS):
+            _accumulate_tiles(out, means2d, conics, opacities, features, bg_f, bins, chunk, offsets, counts,
+                              k_max, variant)
+    return out
+
+
+def _accumulate_tiles(out: GramStats, means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tensor,
+                      bg_f: Tensor, bins: TileBins, chunk: Tensor, offsets: Tensor, counts: Tensor, k_max: int,
+                      variant: str) -> None:
+    """Add the Grams of the tiles ``chunk`` [T] (slots K = k_max, pixels P = 256) into ``out``."""
+    dtype = features.dtype
+    slot = torch.arange(k_max, device=chunk.device)
+    valid_slot = slot[None] < counts[chunk][:, None]  # [T, K]
+    rows = torch.where(valid_slot, offsets[chunk][:, None] + slot[None], torch.zeros_like(slot[None]))
+    g = bins.isect_gauss.long()[rows]  # [T, K]
+    px, py, flat = tile_pixel_centres(bins, chunk, dtype)  # [T, P]
+    m, q, op = means2d[g].to(dtype), conics[g].to(dtype), opacities[g].to(dtype)
+    dx = m[..., 0:1] - px[:, None, :]  # [T, K, P]
+    dy = m[..., 1:2] - py[:, None, :]
+    sigma = 0.5 * (q[..., 0:1] * dx * dx + q[..., 2:3] * dy * dy) + q[..., 1:2] * dx * dy
+    e = torch.exp(-sigma)
+    raw = op[..., None] * e
+    alpha = torch.clamp(raw, max=ALPHA_MAX)
+    ok = (sigma >= 0) & (alpha >= ALPHA_MIN) & valid_slot[..., None] & (flat >= 0)[:, None, :]
+    a_ok = torch.where(ok, alpha, torch.zeros_like(alpha))
+    include = ok & (torch.cumprod(1.0 - a_ok, dim=1) > T_STOP)
+    a = torch.where(include, alpha, torch.zeros_like(alpha))
+    trans = torch.cumprod(1.0 - a, dim=1)
+    t_before = torch.cat((torch.ones_like(trans[:, :1]), trans[:, :-1]), dim=1)
+    w = a * t_before  # [T, K, P]
+    t_final = trans[:, -1]  # [T, P]
+
+    f = features[g]  # [T, K, D]
+    wf = w[..., None] * f[:, :, None, :]  # [T, K, P, D]
+    after = torch.flip(torch.cumsum(torch.flip(wf, (1,)), dim=1), (1,)) - wf  # sum_{j > i} w_j f_j
+    d_alpha = (t_before[..., None] * f[:, :, None, :]
+               - (after + t_final[:, None, :, None] * bg_f) / (1.0 - a)[..., None])  # dF_d / dalpha
+    d_alpha = torch.where(include[..., None], d_alpha, torch.zeros_like(d_alpha))
+
+    live = include & (raw <= ALPHA_MAX)  # the 0.99 clamp has zero derivative
+    ds = -torch.where(live, alpha, torch.zeros_like(alpha))  # dalpha / dsigma
+    qv = torch.stack((ds * (q[..., 0:1] * dx + q[..., 1:2] * dy), ds * (q[..., 2:3] * dy + q[..., 1:2] * dx),
+                      ds * 0.5 * dx * dx, ds * dx * dy, ds * 0.5 * dy * dy,
+                      torch.where(live, e, torch.zeros_like(e))), dim=-1)  # [T, K, P, 6]
+
+    dc = d_alpha[..., :-1]  # [T, K, P, C]
+    u = (dc * dc).sum(-1) if variant == "per_channel" else dc.sum(-1) ** 2
+    v = torch.sqrt(u)[..., None] * qv  # u >= 0: sum_p u q q^T = sum_p v v^T
+    gd = torch.cat((d_alpha[..., -1:] * qv, w[..., None]), dim=-1)  # [T, K, P, 7]
+
+    TK = g.numel()
+    idx = g.reshape(-1)
+    out.rgb.index_add_(0, idx, torch.einsum("tkpa,tkpb->tkab", v, v).reshape(TK, 6, 6))
+    out.depth.index_add_(0, idx, torch.einsum("tkpa,tkpb->tkab", gd, gd).reshape(TK, 7, 7))
+    out.w2.index_add_(0, idx, (w * w).sum(-1).reshape(TK))

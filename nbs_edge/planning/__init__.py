@@ -1,0 +1,1 @@
+"""Candidate camera poses, Gen3 kinematics and IK feasibility."""

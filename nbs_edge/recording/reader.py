@@ -1,0 +1,353 @@
+"""SessionReader: typed access to a session MCAP, finished or truncated."""
+
+from __future__ import annotations
+
+import heapq
+import json
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.records import Message
+
+from nbs_edge.errors import DataError, MissingTopicsError
+from nbs_edge.geometry import FisheyeCamera
+from nbs_edge.hal.readings import ArmMode, ArmState, Provenance, RgbdFrame, TactileFrame
+from nbs_edge.recording import codec, topics
+from nbs_edge.recording.layout import ChunkRef, Layout, open_layout, read_chunk
+from nbs_edge.recording.schemas import PROTOBUF_TYPES
+
+
+@dataclass(frozen=True)
+class RecordedMessage:
+    """One message as stored: raw bytes plus its channel's topic and schema."""
+
+    topic: str
+    schema_name: str
+    encoding: str  # "protobuf" or "json"
+    log_time_ns: int
+    publish_time_ns: int
+    sequence: int
+    data: bytes
+
+    def decode(self) -> Any:
+        """The protobuf message (Foxglove types) or the JSON object."""
+        what = f"{self.topic} @ {self.log_time_ns}"
+        if self.encoding == "json":
+            try:
+                return json.loads(self.data)
+            except ValueError as exc:
+                raise DataError(f"{what}: invalid JSON ({exc})") from None
+        cls = PROTOBUF_TYPES.get(self.schema_name)
+        if cls is None:
+            raise DataError(f"{what}: no decoder for schema {self.schema_name!r}")
+        return codec._parse(cls, self.data, what)
+
+    @property
+    def key(self) -> tuple[int, int]:
+        """(log_time, sequence): joins the messages of one write_rgbd / write_arm_state call."""
+        return (self.log_time_ns, self.sequence)
+
+    def provenance(self, device_id: str) -> Provenance:
+        device_t = None if self.publish_time_ns == self.log_time_ns else self.publish_time_ns
+        return Provenance(device_id=device_id, seq=self.sequence, t_host_ns=self.log_time_ns, t_device_ns=device_t)
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    topic: str
+    schema_name: str
+    encoding: str
+    count: int
+
+
+@dataclass(frozen=True)
+class PoseRecord:
+    parent: str
+    child: str
+    T: np.ndarray  # [4, 4] T_parent_child
+    t_ns: int
+    sequence: int
+
+
+class SessionReader:
+    """Opens a session MCAP. ``complete``: finished file read through its summary; otherwise the complete
+    chunks of a truncated one were recovered (``recovered`` messages, ``lost_bytes`` after them).
+
+    Corrupt input raises DataError naming the file and offset. Use as a context manager or call close().
+    """
+
+    def __init__(self, path: str | Path, skip_corrupt: bool = False) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise DataError(f"{self.path}: recording not found")
+        self._f = open(self.path, "rb")  # noqa: SIM115 - closed by close()
+        try:
+            self.layout: Layout = open_layout(self.path, self._f, skip_corrupt)
+        except BaseException:
+            self._f.close()
+            raise
+        self._cache: tuple[int, list[Message]] | None = None
+        self.partial_readings = 0  # readings skipped because corrupt chunks took some of their messages
+
+    def __enter__(self) -> SessionReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._f.close()
+
+    # ------------------------------------------------------------------ summary
+
+    @property
+    def complete(self) -> bool:
+        return self.layout.complete
+
+    @property
+    def recovered(self) -> int:
+        """Messages readable: all of them for a finished file, those of the complete chunks otherwise."""
+        return self.layout.message_count
+
+    @property
+    def lost_bytes(self) -> int:
+        return 0 if self.complete else self.layout.size - self.layout.valid_until
+
+    @property
+    def stop_reason(self) -> str:
+        return self.layout.stop_reason
+
+    @property
+    def message_count(self) -> int:
+        return self.layout.message_count
+
+    def _topic_channels(self) -> dict[str, list[int]]:
+        out: dict[str, list[int]] = {}
+        for cid, ch in self.layout.channels.items():
+            out.setdefault(ch.topic, []).append(cid)
+        return out
+
+    def topics(self) -> list[str]:
+        return sorted(self._topic_channels())
+
+    def topic_info(self) -> list[TopicInfo]:
+        infos = []
+        for topic, cids in sorted(self._topic_channels().items()):
+            ch = self.layout.channels[cids[0]]
+            schema = self.layout.schemas.get(ch.schema_id)
+            infos.append(TopicInfo(topic, schema.name if schema else "", ch.message_encoding,
+                                   sum(self.layout.counts.get(c, 0) for c in cids)))
+        return infos
+
+    def count(self, topic: str) -> int:
+        return sum(self.layout.counts.get(c, 0) for c in self._topic_channels().get(topic, []))
+
+    @property
+    def time_span_ns(self) -> tuple[int, int]:
+        """(first, last) log time in ns; (0, 0) for an empty recording."""
+        return (self.layout.start_ns, self.layout.end_ns)
+
+    @property
+    def duration_s(self) -> float:
+        a, b = self.time_span_ns
+        return (b - a) * 1e-9
+
+    @property
+    def schemas(self) -> dict[str, str]:
+        """Schema name -> schema encoding."""
+        return {s.name: s.encoding for s in self.layout.schemas.values()}
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        return {m.name: dict(m.metadata) for m in self.layout.metadata}
+
+    def require_topics(self, required: Iterable[str]) -> None:
+        """MissingTopicsError listing every required topic that has no message."""
+        missing = [t for t in required if self.count(t) == 0]
+        if missing:
+            raise MissingTopicsError(str(self.path), missing)
+
+    # ------------------------------------------------------------------ raw messages
+
+    def _chunk_messages(self, index: int, ref: ChunkRef) -> list[Message]:
+        if self._cache is not None and self._cache[0] == ref.offset:
+            return self._cache[1]
+        msgs = read_chunk(self.path, self._f, ref)
+        self._cache = (ref.offset, msgs)
+        return msgs
+
+    def messages(self, topics_: Iterable[str] | None = None, start_ns: int | None = None,
+                 end_ns: int | None = None) -> Iterator[RecordedMessage]:
+        """Messages in log-time order (file order for equal times); end_ns is exclusive."""
+        by_topic = self._topic_channels()
+        wanted: set[int] | None = None
+        if topics_ is not None:
+            wanted = {c for t in topics_ for c in by_topic.get(t, [])}
+            if not wanted:
+                return
+        lo = -1 if start_ns is None else start_ns
+        hi = None if end_ns is None else end_ns
+
+        def keep(m: Message) -> bool:
+            return (wanted is None or m.channel_id in wanted) and m.log_time >= lo and (hi is None or m.log_time < hi)
+
+        chunks = [c for c in self.layout.chunks
+                  if c.end_ns >= lo and (hi is None or c.start_ns < hi)
+                  and (wanted is None or c.channel_ids is None or c.channel_ids & wanted)]
+        chunks.sort(key=lambda c: (c.start_ns, c.offset))
+        heap: list[tuple[int, int, int, Message]] = [(m.log_time, -1, i, m) for i, m in enumerate(self.layout.loose)
+                                                      if keep(m)]
+        heapq.heapify(heap)
+        i = 0
+        while i < len(chunks) or heap:
+            while i < len(chunks) and (not heap or chunks[i].start_ns <= heap[0][0]):
+                ref = chunks[i]
+                for pos, m in enumerate(self._chunk_messages(i, ref)):
+                    if keep(m):
+                        heapq.heappush(heap, (m.log_time, ref.offset, pos, m))
+                i += 1
+            if heap:
+                yield self._wrap(heapq.heappop(heap)[3])
+
+    def _wrap(self, m: Message) -> RecordedMessage:
+        ch = self.layout.channels.get(m.channel_id)
+        if ch is None:
+            raise DataError(f"{self.path}: message on unknown channel {m.channel_id} at log time {m.log_time}")
+        schema = self.layout.schemas.get(ch.schema_id)
+        return RecordedMessage(ch.topic, schema.name if schema else "", ch.message_encoding, m.log_time,
+                               m.publish_time, m.sequence, m.data)
+
+    def json_messages(self, topic: str) -> Iterator[tuple[int, dict[str, Any]]]:
+        """(log_time_ns, object) of a JSON topic."""
+        for m in self.messages([topic]):
+            yield m.log_time_ns, m.decode()
+
+    # ------------------------------------------------------------------ typed readings
+
+    def _partial(self, problem: str) -> None:
+        """A reading missing some of its messages: expected after skipped corrupt chunks, else an error."""
+        if not self.layout.corrupt_chunks:
+            raise DataError(problem)
+        self.partial_readings += 1
+
+    def poses(self, prefix: str = "", child: str | None = None) -> Iterator[PoseRecord]:
+        """Every FrameTransform on ``<prefix>/tf`` (optionally of one child frame), exact float64."""
+        for m in self.messages([topics.tf(prefix)]):
+            parent, ch, T = codec.decode_transform(m.data, f"{self.path}: {m.topic} @ {m.log_time_ns}")
+            if child is None or ch == child:
+                yield PoseRecord(parent, ch, T, m.log_time_ns, m.sequence)
+
+    def rgbd_frames(self, camera_id: str, prefix: str = "", start_ns: int | None = None,
+                    end_ns: int | None = None) -> Iterator[RgbdFrame]:
+        """RgbdFrames of one camera (colour, depth, calibration and /tf pose joined on log time + sequence)."""
+        color_t = topics.camera_color(camera_id, prefix)
+        depth_t = topics.camera_depth(camera_id, prefix)
+        calib_t = topics.camera_calibration(camera_id, prefix)
+        tf_t = topics.tf(prefix)
+        fid = topics.frame_id(camera_id, prefix)
+        self.require_topics([color_t, depth_t, calib_t])
+        parts: dict[tuple[int, int], dict[str, Any]] = {}
+        for m in self.messages([color_t, depth_t, calib_t, tf_t], start_ns, end_ns):
+            what = f"{self.path}: {m.topic} @ {m.log_time_ns}"
+            if m.topic == tf_t:
+                parent, child, T = codec.decode_transform(m.data, what)
+                if child == fid and parent == topics.BASE_FRAME:
+                    parts.setdefault(m.key, {})["pose"] = T
+                continue
+            slot = parts.setdefault(m.key, {})
+            if m.topic == calib_t:
+                slot["calib"] = codec.decode_calibration(m.data, what)
+            elif m.topic == depth_t:
+                slot["depth"] = codec.decode_depth(m.data, what)
+            else:
+                slot = parts.pop(m.key, {})
+                if "calib" not in slot or "depth" not in slot:
+                    self._partial(f"{what}: colour without matching depth/calibration (same log time and sequence)")
+                    continue
+                color, _ = codec.decode_compressed(m.data, what)
+                if color.ndim != 3:
+                    raise DataError(f"{what}: colour image is not 3-channel")
+                yield RgbdFrame(color=color, depth=slot["depth"], intrinsics=slot["calib"],
+                                provenance=m.provenance(camera_id), T_base_camera=slot.get("pose"))
+                for k in [k for k in parts if k < m.key]:  # leftovers of frames without colour
+                    del parts[k]
+
+    def rgbd_frame_at(self, camera_id: str, t_ns: int, prefix: str = "") -> RgbdFrame:
+        """The frame recorded with log time ``t_ns`` exactly."""
+        for frame in self.rgbd_frames(camera_id, prefix, t_ns, t_ns + 1):
+            return frame
+        raise DataError(f"{self.path}: no frame of camera {camera_id} at log time {t_ns}")
+
+    def frame_times(self, camera_id: str, prefix: str = "") -> list[int]:
+        """Log times of every colour frame of a camera."""
+        return [m.log_time_ns for m in self.messages([topics.camera_color(camera_id, prefix)])]
+
+    def arm_states(self, arm_id: str) -> Iterator[ArmState]:
+        """ArmStates: joint_states joined with the /tf base-><arm>/tcp pose and /arm/<id>/status."""
+        js_t, status_t = topics.arm_joint_states(arm_id), topics.arm_status(arm_id)
+        tcp = topics.tcp_frame(arm_id)
+        self.require_topics([js_t, topics.TF])
+        parts: dict[tuple[int, int], dict[str, Any]] = {}
+        for m in self.messages([js_t, status_t, topics.TF]):
+            what = f"{self.path}: {m.topic} @ {m.log_time_ns}"
+            if m.topic == topics.TF:
+                _, child, T = codec.decode_transform(m.data, what)
+                if child == tcp:
+                    parts.setdefault(m.key, {})["pose"] = T
+            elif m.topic == status_t:
+                parts.setdefault(m.key, {})["status"] = m.decode()
+            else:
+                slot = parts.pop(m.key, {})
+                if "pose" not in slot:
+                    self._partial(f"{what}: joint state without a /tf {tcp} pose (same log time and sequence)")
+                    continue
+                status = slot.get("status", {})
+                try:
+                    mode = ArmMode(status.get("mode", ArmMode.IDLE))
+                except ValueError:
+                    raise DataError(f"{what}: unknown arm mode {status.get('mode')!r}") from None
+                yield ArmState(joint_positions=codec.decode_joint_states(m.data, what), T_base_tcp=slot["pose"],
+                               mode=mode, provenance=m.provenance(status.get("device_id", arm_id)),
+                               faults=tuple(status.get("faults", ())))
+                for k in [k for k in parts if k < m.key]:
+                    del parts[k]
+
+    def tactile_frames(self, sensor_id: str, prefix: str = "", start_ns: int | None = None,
+                       end_ns: int | None = None) -> Iterator[TactileFrame]:
+        img_t, meta_t, tf_t = topics.tactile_image(sensor_id, prefix), topics.tactile_meta(sensor_id, prefix), \
+            topics.tf(prefix)
+        fid = topics.frame_id(sensor_id, prefix)
+        self.require_topics([img_t])
+        parts: dict[tuple[int, int], dict[str, Any]] = {}
+        for m in self.messages([img_t, meta_t, tf_t], start_ns, end_ns):
+            what = f"{self.path}: {m.topic} @ {m.log_time_ns}"
+            if m.topic == tf_t:
+                _, child, T = codec.decode_transform(m.data, what)
+                if child == fid:
+                    parts.setdefault(m.key, {})["pose"] = T
+            elif m.topic == meta_t:
+                parts.setdefault(m.key, {})["meta"] = m.decode()
+            else:
+                slot = parts.pop(m.key, {})
+                meta = slot.get("meta", {})
+                cam = meta.get("camera")
+                image, _ = codec.decode_compressed(m.data, what)
+                yield TactileFrame(image=image, calibration_id=str(meta.get("calibration_id", "")),
+                                   provenance=m.provenance(meta.get("device_id", sensor_id)),
+                                   camera=None if cam is None else FisheyeCamera(
+                                       cam["width"], cam["height"], cam["fx"], cam["fy"], cam["cx"], cam["cy"],
+                                       tuple(cam["k"])),
+                                   T_base_sensor=slot.get("pose"))
+                for k in [k for k in parts if k < m.key]:
+                    del parts[k]
+
+    def images(self, topic: str) -> Iterator[tuple[int, np.ndarray]]:
+        """(log_time_ns, array) of a RawImage or CompressedImage topic (masks, instance ids, ...)."""
+        for m in self.messages([topic]):
+            what = f"{self.path}: {m.topic} @ {m.log_time_ns}"
+            if m.schema_name == "foxglove.CompressedImage":
+                yield m.log_time_ns, codec.decode_compressed(m.data, what)[0]
+            else:
+                yield m.log_time_ns, codec.decode_raw(m.data, what)[0]

@@ -1,0 +1,141 @@
+"""The session folder of one run and what resume needs from it.
+
+Layout::
+
+    DIR/config.toml          the effective config of the run
+    DIR/session.mcap         everything recorded (a resumed run appends session.resume-<k>.mcap)
+    DIR/state.json           step, views added, finished flag (rewritten atomically)
+    DIR/checkpoints/last.pt  latest checkpoint (model, optimizer, strategy, RNG, step, views)
+    DIR/model.ply            final model (3DGS PLY)
+    DIR/metrics.json         held-out metrics and run figures
+    DIR/report/*.png         figures
+
+Every added view is recorded with the data the trainer used, so a killed run can rebuild views
+added after its last checkpoint: the frame (``/camera/<id>/...``), the per-mask aligned depth and
+the globally aligned depth (``/priors/<id>/depth``, ``/priors/<id>/depth_global``, 32FC1), the
+object mask (``/priors/<id>/object_mask``, mono8) and a ``/views`` record joining them by sequence.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nbs_edge.errors import DataError
+from nbs_edge.hal.readings import RgbdFrame
+from nbs_edge.recording import SessionReader, SessionWriter
+from nbs_edge.splat.views import TrainingView
+
+VIEWS_TOPIC = "/views"
+
+
+def priors_topic(camera_id: str, name: str) -> str:
+    return f"/priors/{camera_id}/{name}"
+
+
+@dataclass(frozen=True)
+class SessionPaths:
+    root: Path
+
+    @property
+    def config(self) -> Path:
+        return self.root / "config.toml"
+
+    @property
+    def state(self) -> Path:
+        return self.root / "state.json"
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.root / "checkpoints" / "last.pt"
+
+    @property
+    def ply(self) -> Path:
+        return self.root / "model.ply"
+
+    @property
+    def metrics(self) -> Path:
+        return self.root / "metrics.json"
+
+    @property
+    def report(self) -> Path:
+        return self.root / "report"
+
+    def recordings(self) -> list[Path]:
+        """session.mcap then the resumed continuations, in order."""
+        extra = sorted(self.root.glob("session.resume-*.mcap"), key=lambda p: int(p.stem.rsplit("-", 1)[1]))
+        first = self.root / "session.mcap"
+        return ([first] if first.exists() else []) + extra
+
+    def next_recording(self) -> Path:
+        existing = self.recordings()
+        if not existing:
+            return self.root / "session.mcap"
+        return self.root / f"session.resume-{len(existing)}.mcap"
+
+    def make(self) -> None:
+        self.report.mkdir(parents=True, exist_ok=True)
+        self.checkpoint.parent.mkdir(parents=True, exist_ok=True)
+
+
+def write_state(paths: SessionPaths, state: dict[str, Any]) -> None:
+    """Atomic rewrite of state.json."""
+    tmp = paths.state.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(state, indent=2))
+    os.replace(tmp, paths.state)
+
+
+def read_state(paths: SessionPaths) -> dict[str, Any]:
+    if not paths.state.is_file():
+        raise DataError(f"{paths.root}: not a session folder (no state.json)")
+    return json.loads(paths.state.read_text())
+
+
+def record_view(writer: SessionWriter, frame: RgbdFrame, view: TrainingView, camera_id: str, step: int,
+                kind: str) -> None:
+    """Record an added view (frame, aligned depths, object mask, /views join record) and flush it to disk."""
+    t = frame.provenance.t_host_ns
+    seq = frame.provenance.seq
+    writer.write_rgbd(frame, camera_id)
+    if view.depth is not None:
+        writer.write_image(priors_topic(camera_id, "depth"), view.depth.numpy().astype(np.float32), t, camera_id, seq)
+    if view.mono_depth is not None:
+        writer.write_image(priors_topic(camera_id, "depth_global"), view.mono_depth.numpy().astype(np.float32), t,
+                           camera_id, seq)
+    if view.object_mask is not None:
+        writer.write_image(priors_topic(camera_id, "object_mask"), (view.object_mask.numpy() > 0.5).astype(np.uint8),
+                           t, camera_id, seq)
+    writer.write_json(VIEWS_TOPIC, {"seq": seq, "name": view.name, "step": step, "kind": kind,
+                                    "T_world_camera": view.T_world_camera.tolist()}, t, schema_name="nbs.View")
+    writer.flush()  # durable before the view joins training: a crash cannot lose a view the model has seen
+
+
+def recorded_views(path: Path, camera_id: str) -> list[TrainingView]:
+    """Rebuild the TrainingViews recorded in one session MCAP (a truncated file is read as far as it goes)."""
+    from nbs_edge.recording import codec
+
+    out: list[TrainingView] = []
+    with SessionReader(path) as reader:
+        records = {int(m["seq"]): m for _, m in reader.json_messages(VIEWS_TOPIC)}
+        if not records:
+            return []
+        images: dict[str, dict[int, np.ndarray]] = {}
+        for name in ("depth", "depth_global", "object_mask"):
+            topic = priors_topic(camera_id, name)
+            images[name] = {m.sequence: codec.decode_raw(m.data, topic)[0] for m in reader.messages([topic])}
+        frames = {f.provenance.seq: f for f in reader.rgbd_frames(camera_id) if f.provenance.seq in records}
+        for seq, rec in sorted(records.items()):
+            f = frames.get(seq)
+            if f is None:  # its frame was in the lost tail of a truncated file
+                continue
+            mask = images["object_mask"].get(seq)
+            out.append(TrainingView(f.color.astype(np.float32) / 255.0, f.intrinsics,
+                                    np.asarray(rec["T_world_camera"], dtype=np.float64),
+                                    depth=images["depth"].get(seq), mono_depth=images["depth_global"].get(seq),
+                                    object_mask=None if mask is None else mask.astype(np.float32), name=rec["name"]))
+    return out

@@ -1,0 +1,46 @@
+"""From a captured frame to a training view: priors, object prompt, TrainingView."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from nbs_edge.geometry import inverse
+from nbs_edge.hal.readings import RgbdFrame
+from nbs_edge.priors.pipeline import PriorPipeline, ViewPriors
+from nbs_edge.priors.plugins import TRUTH_KEY
+from nbs_edge.priors.views import PriorView
+from nbs_edge.splat.types import RasterCamera
+from nbs_edge.splat.views import TrainingView
+
+
+def raster_camera(camera: Any, T_world_camera: np.ndarray) -> RasterCamera:
+    """RasterCamera of a PinholeCamera at pose T_world_camera."""
+    return RasterCamera(torch.as_tensor(inverse(T_world_camera), dtype=torch.float32),
+                        torch.as_tensor(camera.K, dtype=torch.float32), camera.width, camera.height)
+
+
+def prior_view(frame: RgbdFrame, index: int, support: Any | None) -> PriorView:
+    """The priors' input for a frame; twins add their truth for the prior simulators."""
+    extras = {TRUTH_KEY: support.truth_for(frame)} if support is not None else {}
+    T = frame.T_base_camera if frame.T_base_camera is not None else np.eye(4)
+    return PriorView(frame.color, frame.depth, frame.intrinsics, T, index, extras)
+
+
+def training_view(frame: RgbdFrame, priors: ViewPriors, name: str) -> TrainingView:
+    """TrainingView from a frame and its priors (per-mask aligned depth, Pearson target, object mask)."""
+    obj = priors.object_mask.astype(np.float32) if priors.object_mask is not None else None
+    return TrainingView(frame.color.astype(np.float32) / 255.0, frame.intrinsics, frame.T_base_camera,
+                        depth=priors.depth, mono_depth=priors.depth_global, object_mask=obj, name=name)
+
+
+def process_frame(pipeline: PriorPipeline, frame: RgbdFrame, index: int, support: Any | None,
+                  first: bool) -> tuple[PriorView, ViewPriors]:
+    """Run every prior on one frame; the first view starts the object track from a point prompt."""
+    pv = prior_view(frame, index, support)
+    prompt = None
+    if first:
+        prompt = support.object_prompt(frame) if support is not None else (frame.intrinsics.cx, frame.intrinsics.cy)
+    return pv, pipeline.process(pv, object_prompt=prompt)

@@ -1,0 +1,123 @@
+"""Shared state of the MCAP replay twins: one opened recording per file per device context.
+
+The replay arm and camera of one run share a :class:`ReplaySession` through the registry's
+``context`` dict (key ``"mcap_replay"``). When the arm moves to a recorded pose it sets
+``posed_t_ns`` (the recorded log time of that arm state); the camera then serves the colour
+frame recorded nearest in time to it.
+"""
+
+from __future__ import annotations
+
+import bisect
+import threading
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from nbs_edge.errors import ConfigError
+from nbs_edge.recording import SessionReader
+
+CONTEXT_KEY = "mcap_replay"
+
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    """Pacing and fault injection of a replay twin (``<section>.options`` in the config).
+
+    speed: recorded time runs this many times faster than the monotonic clock.
+    as_fast_as_possible: no pacing; every ``read`` delivers the next recorded reading (tests).
+    loop: start over at the end of the recording (else reads time out there).
+    drop_every_n: drop recorded readings n, 2n, 3n, ... (0: none).
+    latency_s: each reading arrives this much later than its recorded schedule.
+    disconnect_after_s: after this long connected, reads fail with DeviceOperationError.
+    freeze_feedback_after_s: arm only: feedback stops updating after this long (0: from the start).
+    joint_tolerance_rad: arm only: max per-joint distance of move_joints to a recorded configuration.
+    move_speed_m_s: arm only: paced moves take distance / speed (None: arm.max_cartesian_speed_m_s).
+    source_id: the recorded device id to replay (None: the configured device id).
+    """
+
+    speed: float = 1.0
+    as_fast_as_possible: bool = False
+    loop: bool = True
+    drop_every_n: int = 0
+    latency_s: float = 0.0
+    disconnect_after_s: float | None = None
+    freeze_feedback_after_s: float | None = None
+    joint_tolerance_rad: float = 0.05
+    move_speed_m_s: float | None = None
+    source_id: str | None = None
+
+    def __post_init__(self) -> None:
+        if not self.speed > 0:
+            raise ConfigError(f"replay speed must be > 0, got {self.speed}")
+        if self.drop_every_n < 0 or self.drop_every_n == 1:
+            raise ConfigError(f"drop_every_n must be 0 (off) or >= 2, got {self.drop_every_n}")
+        if self.latency_s < 0:
+            raise ConfigError(f"latency_s must be >= 0, got {self.latency_s}")
+
+    @classmethod
+    def from_options(cls, options: dict[str, Any], where: str) -> ReplayOptions:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise ConfigError(f"{where}: unknown replay option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        try:
+            return cls(**options)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+
+    def dropped(self, index: int) -> bool:
+        """Whether recorded reading ``index`` (0-based, counting every reading delivered) is dropped."""
+        return self.drop_every_n > 0 and (index + 1) % self.drop_every_n == 0
+
+
+class ReplaySession:
+    """An opened recording plus the pose the replay arm holds (thread-safe reader access)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._reader: SessionReader | None = SessionReader(self.path)  # opening validates the file now
+        self._users = 0
+        self.lock = threading.Lock()
+        self.posed_t_ns: int | None = None  # recorded log time of the arm state the replay arm holds
+        self._frame_times: dict[tuple[str, str], list[int]] = {}
+
+    @classmethod
+    def shared(cls, context: dict[str, Any], path: str | Path) -> ReplaySession:
+        """The session of ``path`` in this device context, opened on first use."""
+        sessions: dict[str, ReplaySession] = context.setdefault(CONTEXT_KEY, {})
+        key = str(Path(path).resolve())
+        if key not in sessions:
+            sessions[key] = cls(path)
+        return sessions[key]
+
+    def frame_times(self, camera_id: str, prefix: str = "") -> list[int]:
+        key = (camera_id, prefix)
+        if key not in self._frame_times:
+            with self.lock:
+                self._frame_times[key] = self.reader.frame_times(camera_id, prefix)
+        return self._frame_times[key]
+
+    def nearest_frame_time(self, camera_id: str, t_ns: int) -> int:
+        times = self.frame_times(camera_id)
+        i = bisect.bisect_left(times, t_ns)
+        candidates = [times[j] for j in (i - 1, i) if 0 <= j < len(times)]
+        return min(candidates, key=lambda t: abs(t - t_ns))
+
+    @property
+    def reader(self) -> SessionReader:
+        if self._reader is None:
+            self._reader = SessionReader(self.path)
+        return self._reader
+
+    def acquire(self) -> None:
+        """A device connected: keep the file open."""
+        self._users += 1
+
+    def release(self) -> None:
+        """A device closed: close the file when no device uses it (reopened on the next connect)."""
+        self._users = max(0, self._users - 1)
+        if self._users == 0 and self._reader is not None:
+            with self.lock:
+                self._reader.close()
+                self._reader = None

@@ -1,0 +1,91 @@
+"""KortexArm (HAL Arm) end to end: registry, in-process twin thread, cyclic state, moves, faults, lost link."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from nbs_edge import registry
+from nbs_edge.config import ArmConfig, load_config
+from nbs_edge.drivers.kinova.arm import KortexArm
+from nbs_edge.errors import ArmFaultError, DeviceOperationError
+from nbs_edge.hal import Arm, ArmMode
+from nbs_edge.sims.kortex_server import KortexTwinServer, TwinFaults
+from nbs_edge.sims.kortex_twin_arm import HOME_DEG, TwinArm
+from tests.kinova.conftest import PASSWORD, USER, run
+
+HOME = np.radians(HOME_DEG)
+
+
+def test_registry_builds_it_from_the_example_config(kin, monkeypatch):
+    monkeypatch.delenv("NBS_KORTEX_USERNAME", raising=False)
+    monkeypatch.delenv("NBS_KORTEX_PASSWORD", raising=False)
+    cfg = load_config("examples/sim-kortex.toml")
+    cfg.arm.options["twin_port"] = 0  # ephemeral for the test
+    cls = registry.load_class(registry.find_backend("arm", "kortex"))
+    assert cls is KortexArm
+    arm = cls.from_config(cfg, {"gen3_kinematics": kin})
+
+    async def scenario():
+        async with arm:
+            assert isinstance(arm, Arm) and arm.dof == 7
+            s = await arm.read(2.0)
+            assert np.allclose(np.cos(s.joint_positions - HOME), 1.0, atol=1e-6)
+            assert np.allclose(s.T_base_tcp[:3, 3], kin.fk(HOME)[0, :3, 3], atol=1e-5)
+            target = s.joint_positions + np.array([0.1, -0.1, 0.1, 0.1, 0.1, 0.1, 0.1])
+            after = await arm.move_joints(target, timeout=10.0)
+            assert np.allclose(np.cos(after.joint_positions - target), 1.0, atol=1e-6)
+            assert after.mode == ArmMode.IDLE
+            T = after.T_base_tcp.copy()
+            T[2, 3] -= 0.03
+            after = await arm.move_to_pose(T, timeout=10.0)
+            assert np.linalg.norm(after.T_base_tcp[:3, 3] - T[:3, 3]) < 2e-3
+            assert arm.latest(0.5).provenance.seq > s.provenance.seq
+            await arm.connect()  # idempotent
+        await arm.close()
+
+    run(scenario())
+
+
+def _cfg(port: int) -> ArmConfig:
+    return ArmConfig(type="kortex", id="gen3", host="127.0.0.1", port=port, username=USER, password=PASSWORD,
+                     cyclic_rate_hz=100.0)
+
+
+def test_fault_during_move_surfaces_as_arm_fault(kin):
+    async def scenario():
+        faults = TwinFaults(arm_fault_after_s=0.1)
+        async with KortexTwinServer(port=0, username=USER, password=PASSWORD, arm=TwinArm(kin), faults=faults) as tw:
+            arm = KortexArm(_cfg(tw.port), kin)
+            async with arm:
+                with pytest.raises(ArmFaultError):
+                    await arm.move_joints(HOME + 0.3, timeout=5.0)
+                assert (await arm.state()).mode == ArmMode.FAULT
+                n_exec = sum(n == "ExecuteAction" for _, n in tw.received)
+                with pytest.raises(ArmFaultError):  # refused locally while faulted
+                    await arm.move_joints(HOME, timeout=5.0)
+                assert sum(n == "ExecuteAction" for _, n in tw.received) == n_exec
+                faults.arm_fault_after_s = None
+                await arm.clear_faults()
+                await arm.move_joints(HOME, timeout=5.0)
+
+    run(scenario())
+
+
+def test_lost_connection_mid_move_reports_disconnected(kin):
+    async def scenario():
+        faults = TwinFaults(drop_connection_after_s=0.2)
+        async with KortexTwinServer(port=0, username=USER, password=PASSWORD, arm=TwinArm(kin), faults=faults) as tw:
+            arm = KortexArm(_cfg(tw.port), kin)
+            await arm.connect()
+            with pytest.raises(DeviceOperationError, match="connection lost"):
+                await asyncio.wait_for(arm.move_joints(HOME + 0.6, timeout=4.0), 4.0)
+            assert not tw.arm.moving
+            with pytest.raises(DeviceOperationError, match="lost"):
+                await arm.state()
+            await arm.close()
+            await arm.close()
+
+    run(scenario())
