@@ -19,7 +19,9 @@ from setuptools import Extension
 
 KERNEL_NAME = "nbs_edge.splat._raster_kernel"
 KERNEL_SOURCES = ["nbs_edge/splat/csrc/raster.c"]
-BASE_FLAGS = ["-O3", "-std=c11", "-fopenmp-simd", "-fno-math-errno", "-fno-trapping-math", "-ffp-contract=off"]
+# -fno-wrapv undoes the -fwrapv of CPython's CFLAGS: with it GCC vectorises the pixel loops ~3.5x worse
+BASE_FLAGS = ["-O3", "-std=c11", "-fno-wrapv", "-fopenmp-simd", "-fno-math-errno", "-fno-trapping-math",
+              "-ffp-contract=off"]
 OPENMP_FLAG = "-fopenmp"
 
 

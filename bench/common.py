@@ -23,16 +23,23 @@ def set_threads(threads: int | None = None) -> int:
     return n
 
 
-def time_runs(fn: Callable[[], object], runs: int, warmup: int = 1, max_seconds: float | None = None) -> list[float]:
-    """Wall time of ``fn()`` in ms for ``runs`` calls after ``warmup`` calls (stops early past max_seconds)."""
+def time_runs(fn: Callable[[], object], runs: int, warmup: int = 1, max_seconds: float | None = None,
+              cpu_ms: list[float] | None = None) -> list[float]:
+    """Wall time of ``fn()`` in ms for ``runs`` calls after ``warmup`` calls (stops early past max_seconds).
+
+    When ``cpu_ms`` is given, the process CPU time of each call (all threads, ms) is appended to it: unlike
+    wall time it barely changes when other processes compete for the cores.
+    """
     for _ in range(warmup):
         fn()
     times: list[float] = []
     start = time.perf_counter()
     for _ in range(runs):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         fn()
         times.append((time.perf_counter() - t0) * 1e3)
+        if cpu_ms is not None:
+            cpu_ms.append((time.process_time() - c0) * 1e3)
         if max_seconds is not None and time.perf_counter() - start > max_seconds and len(times) >= 3:
             break
     return times

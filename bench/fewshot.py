@@ -75,7 +75,7 @@ class Capture:
 
 
 def camera(quick: bool) -> PinholeCamera:
-    return PinholeCamera.from_fov(96, 72, 60.0) if quick else PinholeCamera.from_fov(128, 96, 60.0)
+    return PinholeCamera.from_fov(64, 48, 60.0) if quick else PinholeCamera.from_fov(96, 72, 60.0)
 
 
 def sphere_pose(center: np.ndarray, azimuth: float, elevation: float, radius: float = RADIUS_M) -> np.ndarray:
@@ -298,7 +298,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=None)
     args = ap.parse_args()
     threads = set_threads(args.threads)
-    steps = args.steps or (150 if args.quick else 1500)
+    steps = args.steps or (150 if args.quick else 700)
     seeds = args.seeds or ([0] if args.quick else [0, 1, 2])
     n_held = args.heldout or (8 if args.quick else 34)
     console = Console()
@@ -331,11 +331,12 @@ def main() -> None:
     write_markdown(rows, meta, RESULTS_DIR / f"{name}.md")
     write_plot(rows, RESULTS_DIR / f"{name}.png")
     best = {r["method"]: r for r in rows}
-    if "no-depth" in best and "lift-mask-pearson" in best:
-        gain = best["lift-mask-pearson"]["psnr"] - best["no-depth"]["psnr"]
-        lowest = min(rows, key=lambda r: r["d_abs_o"])["method"]
-        console.print(f"per-mask lifting vs no depth: [bold]{gain:+.2f} dB[/] PSNR (paper +4.55 / +4.67 dB); "
-                      f"lowest D-ABS-O: {lowest}")
+    lowest = min(rows, key=lambda r: r["d_abs_o"])["method"]
+    for m, paper_gain in (("lift-mask-pearson", 4.55), ("lift-mask-mse", 4.67)):
+        if "no-depth" in best and m in best:
+            gain = best[m]["psnr"] - best["no-depth"]["psnr"]
+            console.print(f"{m} vs no-depth: [bold]{gain:+.2f} dB[/] PSNR (paper {paper_gain:+.2f} dB)")
+    console.print(f"lowest D-ABS-O: {lowest}")
     console.print(f"{minutes:.1f} min; wrote {RESULTS_DIR / name}.{{json,md,png}}")
 
 

@@ -4,16 +4,24 @@
 
 Scenes: N Gaussians spread through a box in front of the camera, sizes chosen so that each pixel is
 covered by about 30 Gaussians (before the transmittance early stop), random rotations/opacities/colours.
-Writes bench/results/raster.json (a list of {backend, gaussians, width, height, fwd_bwd_ms, runs, peak_rss_mb}).
+Writes bench/results/raster.json (a list of {backend, gaussians, width, height, fwd_bwd_ms, runs, peak_rss_mb}
+plus cpu_ms: process CPU time per iteration, threads, and the 1-minute load average while measuring; when other
+processes load the machine, wall times (and 2-thread runs especially) degrade much more than cpu_ms).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import torch
 from rich.console import Console
+from rich.progress import Progress
 from rich.table import Table
 
 from bench.common import median, peak_rss_mb, reset_peak_rss, set_threads, time_runs, write_results
@@ -56,35 +64,64 @@ def run_case(n: int, width: int, height: int, backend: str, runs: int, max_secon
     params = [p.requires_grad_(True) for p in params]
     target = torch.rand(height, width, 3, generator=torch.Generator().manual_seed(1))
     reset_peak_rss()
-    times = time_runs(lambda: fwd_bwd(params, camera, backend, target), runs=runs, warmup=1,
-                      max_seconds=max_seconds)
+    warmup = 0 if backend == "reference" and runs <= 1 else 1
+    cpu: list[float] = []
+    times = time_runs(lambda: fwd_bwd(params, camera, backend, target), runs=runs, warmup=warmup,
+                      max_seconds=max_seconds, cpu_ms=cpu)
     return {"backend": backend, "gaussians": n, "width": width, "height": height,
-            "fwd_bwd_ms": round(median(times), 3), "runs": len(times), "peak_rss_mb": round(peak_rss_mb(), 1)}
+            "fwd_bwd_ms": round(median(times), 3), "runs": len(times), "peak_rss_mb": round(peak_rss_mb(), 1),
+            "cpu_ms": round(median(cpu), 3), "threads": torch.get_num_threads(),
+            "load_avg_1min": round(os.getloadavg()[0], 2)}
+
+
+def run_case_subprocess(n: int, width: int, height: int, backend: str, runs: int, max_seconds: float,
+                        threads: int) -> dict:
+    """One case in a fresh interpreter, so its peak RSS is its own (freed heap of earlier cases is not counted)."""
+    cmd = [sys.executable, "-m", "bench.raster", "--worker", backend, str(n), str(width), str(height), str(runs),
+           str(max_seconds), "--threads", str(threads)]
+    root = Path(__file__).resolve().parent.parent
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")])))
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=root, env=env, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"bench.raster worker failed ({' '.join(cmd)}):\n{proc.stderr[-2000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="fewer repetitions (under a minute)")
+    parser.add_argument("--quick", action="store_true", help="fewer repetitions (under a minute on a quiet machine)")
     parser.add_argument("--threads", type=int, default=None, help="torch and OpenMP threads (default: all cores)")
+    parser.add_argument("--worker", nargs=6, metavar=("BACKEND", "N", "W", "H", "RUNS", "MAX_S"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     threads = set_threads(args.threads)
-    runs = {"kernel": 5 if args.quick else 30, "reference": 2 if args.quick else 7}
-    budget = {"kernel": 4.0 if args.quick else 20.0, "reference": 6.0 if args.quick else 60.0}
+    if args.worker:
+        backend, n, w, h, runs, max_s = args.worker
+        print(json.dumps(run_case(int(n), int(w), int(h), backend, int(runs), float(max_s))))
+        return []
+    runs = {"kernel": 5 if args.quick else 30, "reference": 1 if args.quick else 7}
+    budget = {"kernel": 3.0 if args.quick else 20.0, "reference": 4.0 if args.quick else 60.0}
     console = Console()
     rows: list[dict] = []
     table = Table(title=f"rasterize fwd+bwd, {threads} threads (median ms)")
-    for col in ("gaussians", "image", "kernel ms", "reference ms", "ratio", "kernel RSS MB", "ref RSS MB"):
+    for col in ("gaussians", "image", "kernel ms", "reference ms", "ratio", "kernel CPU ms", "ref CPU ms",
+                "kernel RSS MB", "ref RSS MB"):
         table.add_column(col, justify="right")
-    for n, w, h in CASES:
-        by_backend = {}
-        for backend in ("kernel", "reference"):
-            console.print(f"[dim]{backend}: {n} Gaussians, {w}x{h} ...[/dim]")
-            by_backend[backend] = run_case(n, w, h, backend, runs[backend], budget[backend])
-            rows.append(by_backend[backend])
-        k, r = by_backend["kernel"], by_backend["reference"]
-        table.add_row(str(n), f"{w}x{h}", f"{k['fwd_bwd_ms']:.1f}", f"{r['fwd_bwd_ms']:.1f}",
-                      f"{r['fwd_bwd_ms'] / k['fwd_bwd_ms']:.1f}x", f"{k['peak_rss_mb']:.0f}", f"{r['peak_rss_mb']:.0f}")
+    with Progress(console=console, transient=True) as progress:
+        task = progress.add_task("bench.raster", total=2 * len(CASES))
+        for n, w, h in CASES:
+            by_backend = {}
+            for backend in ("kernel", "reference"):
+                progress.update(task, description=f"{backend}: {n} Gaussians, {w}x{h}")
+                by_backend[backend] = run_case_subprocess(n, w, h, backend, runs[backend], budget[backend], threads)
+                rows.append(by_backend[backend])
+                progress.advance(task)
+            k, r = by_backend["kernel"], by_backend["reference"]
+            table.add_row(str(n), f"{w}x{h}", f"{k['fwd_bwd_ms']:.1f}", f"{r['fwd_bwd_ms']:.1f}",
+                          f"{r['fwd_bwd_ms'] / k['fwd_bwd_ms']:.1f}x", f"{k['cpu_ms']:.1f}", f"{r['cpu_ms']:.1f}",
+                          f"{k['peak_rss_mb']:.0f}",
+                          f"{r['peak_rss_mb']:.0f}")
     console.print(table)
+    console.print(f"load average (1 min) {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     path = write_results("raster", rows)
     console.print(f"wrote {path}")
     return rows

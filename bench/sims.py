@@ -2,12 +2,13 @@
 
     python -m bench.sims [--quick]
 
-Scene ``bunny`` (seed 0), camera poses on the paper's sphere around the object. Per size (160x120,
-320x240): exact render views/s (embreex called directly, as ``sims.renderer`` does), full sim
-frames/s (render + RGB-D sensor model + pose noise), and the ray cast alone against the baseline
-of the same rays through trimesh's ``RayMeshIntersector`` (embree backend), measured in the same
-run. Then the wall time of ``write_capture`` with 50 training views (+ 34 eval views) at 160x120,
-against the 30 s target. Writes bench/results/sims.json: a list of rows {what, size, ...}.
+Scene ``bunny`` (seed 0), camera poses on the paper's sphere around the object. Per size
+(160x120, 320x240): exact render views/s (wall clock) and CPU ms per view (robust to other jobs
+on a shared box), full sim frames/s (render + RGB-D sensor model + pose noise), and the ray cast
+alone (embreex called directly, as ``sims.renderer`` does) against the baseline of the same rays
+through trimesh's ``RayMeshIntersector`` (embree backend), measured in the same run. Then the
+wall time of ``write_capture`` with 50 training views (+ 34 eval views) at 160x120, against the
+30 s target. Writes bench/results/sims.json: a list of rows {what, size, ...}.
 """
 
 from __future__ import annotations
@@ -47,6 +48,10 @@ def bench_render(cfg: NbsConfig, width: int, height: int, runs: int) -> dict:
         world.renderer.render(cam, poses[next(it) % len(poses)])
 
     t_render = median(time_runs(render, runs))
+    cpu0 = time.process_time()
+    for _ in range(runs):
+        render()
+    cpu_render = (time.process_time() - cpu0) * 1e3 / runs  # CPU ms: robust to other jobs on a shared box
 
     def frame() -> None:
         k = next(it)
@@ -67,7 +72,8 @@ def bench_render(cfg: NbsConfig, width: int, height: int, runs: int) -> dict:
     t_base = median(time_runs(lambda: rmi.intersects_id(origins, dirs, multiple_hits=False, return_locations=True),
                               runs))
     return {"what": "render", "size": f"{width}x{height}", "triangles": world.renderer.n_triangles,
-            "render_ms": t_render, "render_views_per_s": 1e3 / t_render,
+            "render_ms": t_render, "render_views_per_s": 1e3 / t_render, "render_cpu_ms": cpu_render,
+            "render_views_per_cpu_s": 1e3 / cpu_render,
             "frame_ms": t_frame, "frames_per_s": 1e3 / t_frame,
             "cast_ms": t_cast, "baseline_trimesh_cast_ms": t_base, "cast_speedup_vs_trimesh": t_base / t_cast}
 
@@ -94,10 +100,11 @@ def main() -> None:
     rows.append(bench_capture(cfg, views, eval_views))
     console = Console()
     table = Table(title="sims: bunny scene, median of runs")
-    for col in ("size", "render views/s", "sim frames/s", "cast ms", "trimesh cast ms", "speedup"):
+    for col in ("size", "render views/s", "render CPU ms", "sim frames/s", "cast ms", "trimesh cast ms", "speedup"):
         table.add_column(col)
     for r in rows[:2]:
-        table.add_row(r["size"], f"{r['render_views_per_s']:.1f}", f"{r['frames_per_s']:.1f}", f"{r['cast_ms']:.1f}",
+        table.add_row(r["size"], f"{r['render_views_per_s']:.1f}", f"{r['render_cpu_ms']:.1f}",
+                      f"{r['frames_per_s']:.1f}", f"{r['cast_ms']:.1f}",
                       f"{r['baseline_trimesh_cast_ms']:.1f}", f"{r['cast_speedup_vs_trimesh']:.2f}x")
     console.print(table)
     cap = rows[2]

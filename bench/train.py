@@ -6,10 +6,12 @@ Scene: N random Gaussians filling a ball of radius 0.5 m (about 30 Gaussians ove
 pixel), seen by 8 cameras on an orbit at 1 m, 128x128; targets (image, depth, mono depth, object
 mask) are renders of that scene. The trained model starts from the scene with jittered means and
 grey colours. One view per step, full loss set (0.8 L1 + 0.2 (1 - SSIM), Pearson depth, depth TV,
-scale regulariser every 10 steps, normal loss, flattening, mask BCE, camera corrections), SH up to
-degree 3 (degree 1 active from step 10), densification on (refinement every 25 steps, capped at
-1.2 N). Writes bench/results/train.json: a list of {backend, gaussians, width, height, steps_per_s,
-peak_rss_mb, ...}.
+scale regulariser every 10 steps, normal loss, flattening, mask BCE, camera corrections), SH degree
++1 every 10 steps up to 3 (most timed steps run at degree 3), densification on (refinement every
+25 steps, capped at 1.1 N). Writes bench/results/train.json: a list of {backend, gaussians, width,
+height, steps_per_s (median wall), peak_rss_mb, cpu_ms_per_step (process CPU time of all threads
+per step: less sensitive to other load on the machine than wall time), render_fwd_bwd_ms (the
+floor measured in the same run: render + backward alone, no losses or optimizer), ...}.
 
 OpenMP worker threads that spin after each parallel region starve the main thread on this 2-core
 machine, so the benchmark defaults to ``OMP_WAIT_POLICY=PASSIVE`` (set before torch is imported;
@@ -24,6 +26,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse  # noqa: E402
 import math  # noqa: E402
+import time  # noqa: E402
 
 import torch  # noqa: E402
 from rich.console import Console  # noqa: E402
@@ -75,12 +78,12 @@ def make_trainer(gt: Gaussians, views: list[TrainingView], backend: str, threads
     cfg.losses.flatten = 0.01
     cfg.densify.warmup_steps = 20
     cfg.densify.every = 25
-    cfg.densify.max_gaussians = int(1.2 * n)
+    cfg.densify.max_gaussians = int(1.1 * n)
     splat = SplatConfig(sh_degree=3, sh_increase_every=10, torch_threads=threads)
     return Trainer(init, views, cfg, splat, backend=backend)
 
 
-def run_case(n: int, backend: str, steps: int, threads: int, scene) -> dict:
+def run_case(n: int, backend: str, steps: int, threads: int, scene, warmup: int = 3) -> dict:
     gt, views = scene
     trainer = make_trainer(gt, views, backend, threads)
     reset_peak_rss()
@@ -89,10 +92,24 @@ def run_case(n: int, backend: str, steps: int, threads: int, scene) -> dict:
     def one() -> None:
         sizes.append(trainer.step().num_gaussians)
 
-    times = time_runs(one, runs=steps, warmup=3, max_seconds=20.0)
+    for _ in range(warmup):  # first Adam step, SH growth
+        one()
+    cpu0 = time.process_time()
+    times = time_runs(one, runs=steps, warmup=0, max_seconds=20.0)
+    cpu_ms = (time.process_time() - cpu0) * 1e3 / len(times)
     ms = median(times)
+    model, cam = trainer.model, views[0].raster_camera
+    background = torch.zeros(3 + model.num_extras)
+
+    def render_only() -> None:  # the floor: render at SH 3 with normals, forward + backward, no losses
+        out = model.render(cam, 3, background, normals=True, backend=backend)
+        (out.color.sum() + out.depth_normalized.sum() + out.normals.sum()).backward()
+
+    render_ms = median(time_runs(render_only, runs=15, warmup=0, max_seconds=10.0)) if backend == "kernel" else None
+    for p in model.params.values():
+        p.grad = None
     return {"backend": backend, "gaussians": n, "width": WIDTH, "height": HEIGHT, "steps_per_s": 1e3 / ms,
-            "step_ms": ms, "runs": len(times), "gaussians_mean": sum(sizes) / len(sizes),
+            "step_ms": ms, "render_fwd_bwd_ms": render_ms, "cpu_ms_per_step": cpu_ms, "runs": len(times), "gaussians_mean": sum(sizes) / len(sizes),
             "gaussians_final": trainer.model.num_gaussians, "peak_rss_mb": peak_rss_mb(),
             "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "")}
 
@@ -110,18 +127,23 @@ def main() -> None:
         scene = make_scene(n)
         backends = ["kernel"] + ([] if args.no_reference else ["reference"])
         for backend in backends:
-            steps = (30 if args.quick else 150) if backend == "kernel" else (3 if args.quick else 8)
-            rows.append(run_case(n, backend, steps, threads, scene))
+            if backend == "kernel":
+                steps, warmup = (30 if args.quick else 150), 3
+            else:
+                steps, warmup = (2, 0) if args.quick else (6, 1)
+            rows.append(run_case(n, backend, steps, threads, scene, warmup))
             r = rows[-1]
             console.print(f"{backend:9s} N={n:6d} {r['steps_per_s']:7.2f} steps/s  ({r['step_ms']:.1f} ms, "
-                          f"{r['runs']} runs, N mean {r['gaussians_mean']:.0f}, peak RSS {r['peak_rss_mb']:.0f} MB)")
+                          f"{r['runs']} runs, CPU {r['cpu_ms_per_step']:.1f} ms/step, N mean {r['gaussians_mean']:.0f}, "
+                          f"peak RSS {r['peak_rss_mb']:.0f} MB)")
     table = Table(title=f"bench.train: full NBS step, {WIDTH}x{HEIGHT}, {VIEWS} views, {threads} threads")
-    for col in ("backend", "gaussians", "steps/s", "ms/step", "vs reference", "peak RSS MB"):
+    for col in ("backend", "N", "steps/s", "ms/step", "render ms", "CPU ms", "x ref", "RSS MB"):
         table.add_column(col)
     for r in rows:
         ref = next((x for x in rows if x["backend"] == "reference" and x["gaussians"] == r["gaussians"]), None)
         ratio = f"{r['steps_per_s'] / ref['steps_per_s']:.1f}x" if ref else "-"
-        table.add_row(r["backend"], str(r["gaussians"]), f"{r['steps_per_s']:.2f}", f"{r['step_ms']:.1f}", ratio,
+        table.add_row(r["backend"], str(r["gaussians"]), f"{r['steps_per_s']:.2f}", f"{r['step_ms']:.1f}",
+                      f"{r['render_fwd_bwd_ms']:.1f}" if r["render_fwd_bwd_ms"] else "-", f"{r['cpu_ms_per_step']:.1f}", ratio,
                       f"{r['peak_rss_mb']:.0f}")
     console.print(table)
     k10 = next(r for r in rows if r["backend"] == "kernel" and r["gaussians"] == 10_000)

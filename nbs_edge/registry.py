@@ -128,18 +128,6 @@ def runtime_support(cfg: Any, context: dict[str, Any]) -> Any | None:
     return getattr(importlib.import_module(module_name), cls_name).from_config(cfg, context)
 
 
-
-# sims modules behind the `nbs-edge sim` commands and the demo's default capture
-_SIM_TOOLS = ("capture", "scenes", "kortex_server")
-
-
-def sim_tool(name: str) -> Any:
-    """``nbs_edge.sims.<name>`` for CLI tooling (``capture``: write_capture/default_capture, ``scenes``), lazily."""
-    if name not in _SIM_TOOLS:
-        raise ConfigError(f"unknown sim tool '{name}'; known: {', '.join(_SIM_TOOLS)}")
-    return importlib.import_module(f"nbs_edge.sims.{name}")
-
-
 def sim_tool(name: str) -> Any:
     """A twin-side module (``nbs_edge.sims.<name>``) for the CLI's sim tools (capture, Kortex twin server)."""
     return importlib.import_module(f"nbs_edge.sims.{name}")

@@ -76,7 +76,7 @@ def bunny_mesh(seed: int = 0, use_asset: bool = True) -> MeshAsset:
             src = _pybullet_bunny()
             if src is not None:
                 cached.parent.mkdir(parents=True, exist_ok=True)
-                tmp = cached.with_suffix(".tmp")
+                tmp = cached.with_name(f".{cached.name}.{os.getpid()}.tmp")
                 shutil.copyfile(src, tmp)
                 tmp.replace(cached)
                 source = "pybullet"

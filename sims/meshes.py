@@ -62,13 +62,22 @@ def ridged_vase(radius: float, height: float, ridges: int = 9, ridge_depth: floa
     return verts, np.asarray(faces, dtype=np.int64)
 
 
+def rows_times(v: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """v @ M for v (N, 3), M (3, K) as three broadcast multiply-adds.
+
+    numpy's BLAS matmul of a tall (N, 3) array starts a thread pool that, on a busy 2-core box,
+    is 20-80x slower than this (measured: 132 ms vs 1.6 ms for N = 76800).
+    """
+    return v[:, 0:1] * M[0] + v[:, 1:2] * M[1] + v[:, 2:3] * M[2]
+
+
 def smooth_noise(directions: np.ndarray, rng: np.random.Generator, waves: int = 5, freq: float = 2.0) -> np.ndarray:
     """A smooth random field on points (N, 3): mean of ``waves`` random plane waves, in [-1, 1]."""
     k = rng.normal(size=(waves, 3))
     k *= freq / np.linalg.norm(k, axis=1, keepdims=True)
     phase = rng.uniform(0, 2 * np.pi, waves)
     dt = directions.dtype if directions.dtype == np.float32 else np.float64
-    arg = directions @ k.T.astype(dt) + phase.astype(dt)
+    arg = rows_times(directions, k.T.astype(dt)) + phase.astype(dt)
     return np.sin(arg, out=arg).mean(axis=1)
 
 

@@ -11,8 +11,8 @@ Open3D 0.20 ``RaycastingScene``           4 ms       9 ms
 =====================================  =========  =========
 
 Open3D casts about twice as fast, but it is a 400 MB wheel that needs ``libusb`` and imports
-plotly/dash at start-up, while a whole 160x120 view (cast + shading + textures) costs ~15 ms
-with embreex either way. So we call embreex (already a dependency through trimesh) directly,
+plotly/dash at start-up, while a whole 160x120 view (cast + shading + textures) costs ~17 ms of
+CPU (77 ms at 320x240; ``python -m bench.sims``) with embreex either way. So we call embreex (already a dependency through trimesh) directly,
 and fall back to trimesh's numpy intersector (needs ``rtree``, a dependency off x86_64) where
 embreex is not installed (it ships x86_64 wheels only).
 Embree works in float32: hit distances are good to ~1e-7 relative, far below 1e-4 m.
@@ -32,6 +32,7 @@ import numpy as np
 
 from nbs_edge.errors import DataError
 from nbs_edge.geometry import PinholeCamera
+from nbs_edge.sims.meshes import rows_times
 from nbs_edge.sims.scenes import Scene, SceneObject
 
 MISS_COLOR = np.zeros(3)
@@ -206,7 +207,7 @@ class Renderer:
         for k in np.unique(obj):
             sel = obj == k
             albedo[sel] = self.objects[k].texture.evaluate(points[sel])
-        lam = np.clip(normals @ self.scene.light_dir, 0.0, 1.0)
+        lam = np.clip(rows_times(normals, self.scene.light_dir[:, None])[:, 0], 0.0, 1.0)
         a = self.scene.ambient
         return albedo * (a + (1 - a) * lam)[:, None]
 
@@ -227,7 +228,7 @@ class Renderer:
         H, W = camera.height, camera.width
         rays_c = self._camera_rays(camera)  # [N, 3] unit, camera frame
         R, t0 = T[:3, :3], T[:3, 3]
-        dirs = rays_c @ R.T
+        dirs = rows_times(rays_c, R.T)
         origins = np.broadcast_to(t0, dirs.shape)
         hits = self.cast(origins, dirs)
         hit = hits.hit & np.isfinite(hits.t) & (hits.t > 0)
@@ -262,7 +263,7 @@ class Renderer:
             color[hit] = c
         depth = (rng_ * rays_c[:, 2]).astype(np.float32)
         color_f = np.clip(color, 0.0, 1.0).astype(np.float32)
-        normals_c = (normals_w @ R).astype(np.float32)  # R^T n, row-wise
+        normals_c = rows_times(normals_w, R).astype(np.float32)  # R^T n, row-wise
         return RenderResult(
             color=np.round(color_f * 255).astype(np.uint8).reshape(H, W, 3),
             color_f=color_f.reshape(H, W, 3),

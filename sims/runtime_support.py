@@ -41,6 +41,15 @@ class HeldOutView:
     name: str
 
 
+def prompt_on_mask(mask: np.ndarray) -> tuple[float, float] | None:
+    """A pixel centre (u, v) on the mask nearest its centre of mass (None for an empty mask)."""
+    if not mask.any():
+        return None
+    v, u = np.nonzero(mask)
+    i = int(np.argmin((u - u.mean()) ** 2 + (v - v.mean()) ** 2))
+    return float(u[i]) + 0.5, float(v[i]) + 0.5
+
+
 class SimSupport:
     """Support for the live sim twins; ``attach(camera=...)`` after the devices exist."""
 
@@ -56,6 +65,10 @@ class SimSupport:
     def attach(self, camera: Any) -> None:
         self.camera = camera
 
+    def candidate_pool(self) -> np.ndarray | None:
+        """Live sims sample candidates freely (None)."""
+        return None
+
     def prior_plugins(self) -> tuple[Any, Any, Any]:
         """(mono depth, automatic masks, object masker) simulators; they take ``(rgb, truth)``."""
         return self.world.mono, self.world.masks, self.world.masks
@@ -66,13 +79,8 @@ class SimSupport:
         return self.camera.ground_truth(frame.provenance.seq).view
 
     def object_prompt(self, frame: RgbdFrame) -> tuple[float, float] | None:
-        """A point prompt on the object: the centre of mass of its true mask (the operator's click)."""
-        mask = self.truth_for(frame).object_mask
-        if not mask.any():
-            return None
-        v, u = np.nonzero(mask)
-        i = int(np.argmin((u - u.mean()) ** 2 + (v - v.mean()) ** 2))  # a pixel on the object, near its centre
-        return float(u[i]) + 0.5, float(v[i]) + 0.5
+        """The operator's click on the object, from its true mask."""
+        return prompt_on_mask(self.truth_for(frame).object_mask)
 
     def heldout_views(self, n: int, seed: int = 0) -> list[HeldOutView]:
         from nbs_edge.planning.candidates import sample_camera_poses
@@ -97,13 +105,18 @@ class ReplaySupport:
 
     @classmethod
     def from_config(cls, cfg: NbsConfig, context: dict[str, Any]) -> ReplaySupport:
-        from nbs_edge.sims.replay import _replay_path
+        from nbs_edge.sims.replay_base import replay_path
         from nbs_edge.sims.replay_session import ReplaySession
 
-        return cls(cfg, ReplaySession.shared(context, _replay_path(cfg.camera, "camera")).reader)
+        return cls(cfg, ReplaySession.shared(context, replay_path(cfg.camera, "camera")).reader)
 
     def attach(self, camera: Any) -> None:  # the recording already holds the truth
         pass
+
+    def candidate_pool(self) -> np.ndarray:
+        """Camera poses [M, 4, 4] of the recorded training frames: the only places a replay arm can go."""
+        poses = [p.T for p in self.reader.poses(child=topics.frame_id(self.camera_id))]
+        return np.stack(poses) if poses else np.zeros((0, 4, 4))
 
     def prior_plugins(self) -> tuple[Any, Any, Any]:
         world_cfg = self.cfg
@@ -114,15 +127,12 @@ class ReplaySupport:
         return SimMonoDepth(world_cfg.sim.mono), masks, masks
 
     def truth_for(self, frame: RgbdFrame) -> ViewTruth:
-        return view_truth_from_capture(self.reader, self.camera_id, frame.provenance.seq, "train")
+        # replay twins renumber frames; the recorded log time (t_device_ns of a replayed frame) names the view
+        return view_truth_from_capture(self.reader, self.camera_id, None, "train", t_ns=frame.provenance.t_device_ns)
 
     def object_prompt(self, frame: RgbdFrame) -> tuple[float, float] | None:
-        mask = self.truth_for(frame).object_mask
-        if not mask.any():
-            return None
-        v, u = np.nonzero(mask)
-        i = int(np.argmin((u - u.mean()) ** 2 + (v - v.mean()) ** 2))
-        return float(u[i]) + 0.5, float(v[i]) + 0.5
+        """The operator's click on the object, from its true mask."""
+        return prompt_on_mask(self.truth_for(frame).object_mask)
 
     def heldout_views(self, n: int, seed: int = 0) -> list[HeldOutView]:
         frames = list(self.reader.rgbd_frames(self.camera_id, GT_EVAL))

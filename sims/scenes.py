@@ -58,7 +58,7 @@ class Texture:
         if self.kind == "stripes":
             axis = rng.normal(size=3)
             axis /= np.linalg.norm(axis)
-            idx = np.floor(p @ axis).astype(np.int64) % len(pal)
+            idx = np.floor(meshes.rows_times(p, axis[:, None])[:, 0]).astype(np.int64) % len(pal)
             return pal[idx]
         field_ = meshes.smooth_noise(p.astype(np.float32), rng, waves=7, freq=2 * np.pi)  # [-1, 1]
         if self.kind == "wood":

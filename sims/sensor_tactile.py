@@ -23,6 +23,7 @@ from scipy.ndimage import gaussian_filter
 
 from nbs_edge.config import SimTactileConfig
 from nbs_edge.geometry import FisheyeCamera, transform_points
+from nbs_edge.sims.meshes import rows_times
 from nbs_edge.sims.renderer import Renderer, check_pose
 
 GEL_COLOR = np.array([0.82, 0.8, 0.78])
@@ -71,7 +72,7 @@ class SimTactileModel:
         c = self.cfg
         R = c.gel_radius_m
         n = self.camera.width
-        dirs = self._rays @ T[:3, :3].T
+        dirs = rows_times(self._rays, T[:3, :3].T)
         hits = renderer.cast(np.broadcast_to(T[:3, 3], dirs.shape), dirs)
         t = np.where(hits.hit, hits.t, np.inf)
         face_n = np.zeros_like(dirs)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import time
+from collections import OrderedDict
 from typing import Any
 
 from nbs_edge.config import NbsConfig
@@ -20,6 +21,7 @@ from nbs_edge.sims.sensors import TactileReading
 from nbs_edge.sims.world import SimWorld
 
 CALIBRATION_ID = "sim-densetact"
+GT_HISTORY = 32
 
 
 class SimTactile(DeviceBase):
@@ -32,7 +34,7 @@ class SimTactile(DeviceBase):
         self._buffer: ReadingBuffer[TactileFrame] = ReadingBuffer(device_id)
         self._task: asyncio.Task[None] | None = None
         self._seq = 0
-        self._last: TactileReading | None = None
+        self._readings: OrderedDict[int, TactileReading] = OrderedDict()
 
     @classmethod
     def from_config(cls, cfg: NbsConfig, context: dict[str, Any]) -> SimTactile:
@@ -58,7 +60,9 @@ class SimTactile(DeviceBase):
         while True:
             t0 = time.monotonic()
             reading = await asyncio.to_thread(self.world.touch)
-            self._last = reading
+            self._readings[self._seq] = reading
+            while len(self._readings) > GT_HISTORY:
+                self._readings.popitem(last=False)
             frame = TactileFrame(reading.image, CALIBRATION_ID, Provenance.now(self.device_id, self._seq),
                                  reading.camera, reading.T_base_sensor.copy())
             self._seq += 1
@@ -73,8 +77,14 @@ class SimTactile(DeviceBase):
         self._require_connected()
         return self._buffer.latest(max_age)
 
-    def ground_truth(self) -> TactileReading:
-        """Radial gel depth [H, W] (m), contact mask and contact points of the newest frame."""
-        if self._last is None:
+    def ground_truth(self, seq: int | None = None) -> TactileReading:
+        """Radial gel depth [H, W] (m), contact mask and contact points of frame ``seq`` (default: newest)."""
+        if not self._readings:
             raise DataError(f"tactile '{self.device_id}': no reading yet")
-        return self._last
+        if seq is None:
+            return next(reversed(self._readings.values()))
+        reading = self._readings.get(seq)
+        if reading is None:
+            raise DataError(f"tactile '{self.device_id}': ground truth of frame {seq} is gone "
+                            f"(kept: {min(self._readings)}..{max(self._readings)})")
+        return reading

@@ -10,7 +10,9 @@ configured that is assumed to be ``end_effector_link`` (unconfirmed, GEN3.md).
 ``arm.options``: ``start_twin`` (bool) starts a :class:`~nbs_edge.sims.kortex_server.KortexTwinServer`
 in a background thread on ``arm.host``/``arm.port`` for mock-hardware runs (``twin_port``
 overrides the port, 0 = ephemeral);
-``cyclic`` (bool, default true); ``connection_inactivity_ms`` / ``session_inactivity_ms``.
+``cyclic`` (bool, default true); ``io_thread`` (bool, default true: the client runs on its own event
+loop in a thread, so keep-alive and feedback survive a busy application loop);
+``connection_inactivity_ms`` / ``session_inactivity_ms``.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import numpy as np
 from nbs_edge.drivers.kinova import units
 from nbs_edge.drivers.kinova.client import KortexArmFault, KortexClient, KortexConnectionLost
 from nbs_edge.drivers.kinova.codec import UID
+from nbs_edge.drivers.kinova.io_thread import IoThread
 from nbs_edge.drivers.kinova.limits import MotionLimits
 from nbs_edge.drivers.kinova.proto import pb
 from nbs_edge.errors import ArmFaultError, ConfigError, DeviceOperationError
@@ -51,6 +54,7 @@ class KortexArm(DeviceBase):
         opts = dict(arm_cfg.options)
         self._start_twin = bool(opts.get("start_twin", False))
         self._twin_port = int(opts.get("twin_port", arm_cfg.port))  # 0: ephemeral
+        self._io_thread = IoThread(f"kortex-io-{arm_cfg.id}") if opts.get("io_thread", True) else None
         self._cyclic = bool(opts.get("cyclic", True))
         self._conn_ms = int(opts.get("connection_inactivity_ms", 2000))
         self._session_ms = int(opts.get("session_inactivity_ms", 60000))
@@ -110,30 +114,47 @@ class KortexArm(DeviceBase):
             port = server.port
         self._buffer.bind(asyncio.get_running_loop())
         limits = MotionLimits.from_arm_config(cfg, self._kinematics())
-        self.client = KortexClient(host, port, device_id=0, request_timeout=cfg.request_timeout_s,
-                                   keepalive_period=cfg.keepalive_period_s, limits=limits)
         self._disconnected = False
-        self.client.on_disconnect(self._on_disconnect)
+        if self._io_thread is not None:
+            self._io_thread.start()
         try:
-            await self.client.connect(user, password, session_inactivity_ms=self._session_ms,
-                                      connection_inactivity_ms=self._conn_ms, udp=self._cyclic)
-            await self.client.set_servoing_mode(pb.SINGLE_LEVEL_SERVOING)
-            await self.client.subscribe(UID.OnNotificationArmStateTopic, self._on_arm_state)
-            self._arm_state = await self.client.get_arm_state()
-            if self._cyclic:
-                assert self.client.udp is not None
-                self.client.udp.start_cyclic(cfg.cyclic_rate_hz, self._on_feedback)
-            else:
-                self._buffer.publish(await self._query_state())
+            await self._io(self._connect(host, port, user, password, limits))
         except BaseException:
             await self._close()
             raise
         del user, password
 
+    async def _connect(self, host: str, port: int, user: str, password: str, limits: MotionLimits) -> None:
+        """Runs on the I/O loop: the client and its tasks live there."""
+        cfg = self.cfg
+        self.client = KortexClient(host, port, device_id=0, request_timeout=cfg.request_timeout_s,
+                                   keepalive_period=cfg.keepalive_period_s, limits=limits)
+        self.client.on_disconnect(self._on_disconnect)
+        await self.client.connect(user, password, session_inactivity_ms=self._session_ms,
+                                  connection_inactivity_ms=self._conn_ms, udp=self._cyclic)
+        await self.client.set_servoing_mode(pb.SINGLE_LEVEL_SERVOING)
+        await self.client.subscribe(UID.OnNotificationArmStateTopic, self._on_arm_state)
+        self._arm_state = await self.client.get_arm_state()
+        if self._cyclic:
+            assert self.client.udp is not None
+            self.client.udp.start_cyclic(cfg.cyclic_rate_hz, self._on_feedback)
+        else:
+            self._buffer.publish(await self._query_state())
+
+    async def _io(self, coro):
+        """Await ``coro`` on the client's I/O loop (or here when io_thread is off)."""
+        if self._io_thread is None:
+            return await coro
+        return await self._io_thread.run(coro)
+
     async def _close(self) -> None:
         if self.client is not None:
-            await self.client.close()
-            self.client = None
+            try:
+                await self._io(self.client.close())
+            finally:
+                self.client = None
+        if self._io_thread is not None:
+            await asyncio.to_thread(self._io_thread.stop)
         if self._twin is not None:
             await asyncio.to_thread(self._twin.stop)
             self._twin = None
@@ -201,7 +222,7 @@ class KortexArm(DeviceBase):
     async def read(self, timeout: float) -> ArmState:
         self._require_connected()
         if not self._cyclic:
-            state = await self._query_state()
+            state = await self._io(self._query_state())
             self._buffer.publish(state)
         return await self._buffer.wait_fresh(timeout)
 
@@ -221,7 +242,7 @@ class KortexArm(DeviceBase):
                 if st.mode != self._mode() or st.faults != self._faults():
                     st = dataclasses.replace(st, mode=self._mode(), faults=self._faults())
                 return st
-        state = await self._query_state()
+        state = await self._io(self._query_state())
         self._buffer.publish(state)
         return state
 
@@ -245,7 +266,7 @@ class KortexArm(DeviceBase):
         client = self._client()
         self._check_not_faulted()
         try:
-            await client.reach_pose(np.asarray(T_base_tcp, dtype=np.float64), timeout)
+            await self._io(client.reach_pose(np.asarray(T_base_tcp, dtype=np.float64), timeout))
         except KortexArmFault:
             self._arm_state = pb.ARMSTATE_IN_FAULT
             raise
@@ -261,21 +282,21 @@ class KortexArm(DeviceBase):
             except DeviceOperationError:
                 q_now = None
         try:
-            await client.reach_joint_angles(np.asarray(q, dtype=np.float64), timeout, q_now=q_now)
+            await self._io(client.reach_joint_angles(np.asarray(q, dtype=np.float64), timeout, q_now=q_now))
         except KortexArmFault:
             self._arm_state = pb.ARMSTATE_IN_FAULT
             raise
         return await self._settled_state()
 
     async def stop(self) -> None:
-        await self._client().stop()
+        await self._io(self._client().stop())
 
     async def emergency_stop(self) -> None:
         """Sent on the client's priority path; latched until clear_faults()."""
-        await self._client().emergency_stop()
+        await self._io(self._client().emergency_stop())
         self._estopped = True
 
     async def clear_faults(self) -> None:
-        await self._client().clear_faults()
+        await self._io(self._client().clear_faults())
         self._estopped = False
-        self._arm_state = await self._client().get_arm_state()
+        self._arm_state = await self._io(self._client().get_arm_state())

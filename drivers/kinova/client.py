@@ -102,6 +102,7 @@ class ClientStats:
     unknown_replies: int = 0
     protocol_errors: int = 0
     notifications: int = 0
+    loop_stalls: int = 0  # the event loop was blocked for several keep-alive periods
     last_rx: float = field(default_factory=time.monotonic)
 
 
@@ -390,10 +391,19 @@ class KortexClient:
 
     async def _keepalive_loop(self) -> None:
         period = self.keepalive_period
+        last_tick = time.monotonic()
+        grace_until = 0.0
         while True:
             now = time.monotonic()
-            if now - self.stats.last_rx > (self.dead_after_s or math.inf) and not self.keepalive_paused:
-                self._connection_lost(f"controller silent for {now - self.stats.last_rx:.2f} s")
+            if now - last_tick > 3 * period + 0.05:
+                # our own event loop stalled: the reader has not had its turn yet, so silence measured
+                # now says nothing about the controller; give the reader time to catch up
+                self.stats.loop_stalls += 1
+                grace_until = now + max(0.5, 3 * period)
+            last_tick = now
+            silent = now - self.stats.last_rx
+            if silent > (self.dead_after_s or math.inf) and now > grace_until and not self.keepalive_paused:
+                self._connection_lost(f"controller silent for {silent:.2f} s")
                 return
             due = self._last_send + period
             if now < due:

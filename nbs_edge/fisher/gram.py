@@ -28,7 +28,8 @@ from nbs_edge.splat.binning import TileBins
 from nbs_edge.splat.reference import ALPHA_MAX, ALPHA_MIN, T_STOP, tile_pixel_centres
 
 VARIANTS = ("per_channel", "channel_sum")
-CHUNK_ELEMENTS = 1 << 19  # bound on tiles * longest tile * 256 per chunk (memory ~ 12 tensors of that size)
+CHUNK_ELEMENTS = 1 << 20  # bound on tiles * longest tile * 256 per chunk
+TILE_PIXELS = 256
 
 
 @dataclass
@@ -57,7 +58,7 @@ def gram_torch(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tenso
         raise DataError(f"gram: variant must be one of {VARIANTS}, got {variant!r}")
     N, C = colors.shape
     dtype = colors.dtype
-    bg = torch.zeros(C, dtype=dtype) if background is None else background.to(dtype)
+    bg = colors.new_zeros(C) if background is None else background.to(colors)
     out = GramStats(rgb=colors.new_zeros(N, 6, 6), depth=colors.new_zeros(N, 7, 7), w2=colors.new_zeros(N))
     offsets = bins.tile_offsets.long()
     counts = offsets[1:] - offsets[:-1]
@@ -100,26 +101,38 @@ def _accumulate_tiles(out: GramStats, means2d: Tensor, conics: Tensor, opacities
     w = a * t_before  # [T, K, P]
     t_final = trans[:, -1]  # [T, P]
 
-    f = features[g]  # [T, K, D]
-    wf = w[..., None] * f[:, :, None, :]  # [T, K, P, D]
-    after = torch.flip(torch.cumsum(torch.flip(wf, (1,)), dim=1), (1,)) - wf  # sum_{j > i} w_j f_j
-    d_alpha = (t_before[..., None] * f[:, :, None, :]
-               - (after + t_final[:, None, :, None] * bg_f) / (1.0 - a)[..., None])  # dF_d / dalpha
-    d_alpha = torch.where(include[..., None], d_alpha, torch.zeros_like(d_alpha))
+    # from here on only the (tile, pixel, slot) entries that contribute, in (tile, pixel, slot) order so
+    # that each pixel's Gaussians are contiguous and front to back
+    t_i, p_i, k_i = torch.nonzero(include.permute(0, 2, 1), as_tuple=True)
+    if t_i.numel() == 0:
+        return
+    gi = g[t_i, k_i]  # [M] Gaussian of each entry
+    w_n, a_n, tb_n = w[t_i, k_i, p_i], a[t_i, k_i, p_i], t_before[t_i, k_i, p_i]
+    f_n = features[gi]  # [M, D]
+    # float64: one running sum over every pixel of the chunk, differenced per pixel, must not cancel
+    csum = torch.cumsum((w_n[:, None] * f_n).double(), dim=0)
+    pix = t_i * (TILE_PIXELS + 1) + p_i
+    last = torch.ones_like(pix, dtype=torch.bool)
+    last[:-1] = pix[1:] != pix[:-1]  # last entry of each pixel
+    first = torch.ones_like(last)
+    first[1:] = last[:-1]
+    seg = torch.cumsum(first.long(), dim=0) - 1  # pixel of each entry
+    after = (csum[last][seg] - csum).to(dtype)  # sum_{j > i} w_j f_j within the pixel
+    tf_n = t_final[t_i, p_i]
+    d_alpha = tb_n[:, None] * f_n - (after + tf_n[:, None] * bg_f) / (1.0 - a_n)[:, None]  # [M, D]
 
-    live = include & (raw <= ALPHA_MAX)  # the 0.99 clamp has zero derivative
-    ds = -torch.where(live, alpha, torch.zeros_like(alpha))  # dalpha / dsigma
-    qv = torch.stack((ds * (q[..., 0:1] * dx + q[..., 1:2] * dy), ds * (q[..., 2:3] * dy + q[..., 1:2] * dx),
-                      ds * 0.5 * dx * dx, ds * dx * dy, ds * 0.5 * dy * dy,
-                      torch.where(live, e, torch.zeros_like(e))), dim=-1)  # [T, K, P, 6]
+    q_n = q[t_i, k_i]  # [M, 3]
+    dx_n, dy_n = dx[t_i, k_i, p_i], dy[t_i, k_i, p_i]
+    live = raw[t_i, k_i, p_i] <= ALPHA_MAX  # the 0.99 clamp has zero derivative
+    ds = -torch.where(live, a_n, torch.zeros_like(a_n))  # dalpha / dsigma
+    qv = torch.stack((ds * (q_n[:, 0] * dx_n + q_n[:, 1] * dy_n), ds * (q_n[:, 2] * dy_n + q_n[:, 1] * dx_n),
+                      ds * 0.5 * dx_n * dx_n, ds * dx_n * dy_n, ds * 0.5 * dy_n * dy_n,
+                      torch.where(live, e[t_i, k_i, p_i], torch.zeros_like(a_n))), dim=-1)  # [M, 6]
 
-    dc = d_alpha[..., :-1]  # [T, K, P, C]
+    dc = d_alpha[:, :-1]  # [M, C]
     u = (dc * dc).sum(-1) if variant == "per_channel" else dc.sum(-1) ** 2
-    v = torch.sqrt(u)[..., None] * qv  # u >= 0: sum_p u q q^T = sum_p v v^T
-    gd = torch.cat((d_alpha[..., -1:] * qv, w[..., None]), dim=-1)  # [T, K, P, 7]
-
-    TK = g.numel()
-    idx = g.reshape(-1)
-    out.rgb.index_add_(0, idx, torch.einsum("tkpa,tkpb->tkab", v, v).reshape(TK, 6, 6))
-    out.depth.index_add_(0, idx, torch.einsum("tkpa,tkpb->tkab", gd, gd).reshape(TK, 7, 7))
-    out.w2.index_add_(0, idx, (w * w).sum(-1).reshape(TK))
+    v = torch.sqrt(u)[:, None] * qv  # u >= 0: sum_p u q q^T = sum_p v v^T
+    gd = torch.cat((d_alpha[:, -1:] * qv, w_n[:, None]), dim=-1)  # [M, 7]
+    out.rgb.index_add_(0, gi, v[:, :, None] * v[:, None, :])
+    out.depth.index_add_(0, gi, gd[:, :, None] * gd[:, None, :])
+    out.w2.index_add_(0, gi, w_n * w_n)

@@ -143,7 +143,7 @@ def exact_hessian(params: GaussianParams, camera: RasterCamera, variant: str = "
     J = J.to(stats.rgb.dtype)
     H_rgb = zeros.to(stats.rgb.dtype).clone()
     H_depth = H_rgb.clone()
-    G_rgb = torch.zeros(N, 7, 7, dtype=stats.rgb.dtype)
+    G_rgb = stats.rgb.new_zeros(N, 7, 7)
     G_rgb[:, :6, :6] = stats.rgb
     H_rgb[:, :GEOMETRY_WIDTH] = torch.einsum("nat,nab,nbt->nt", J, G_rgb, J)
     H_rgb[:, GEOMETRY_WIDTH:] = stats.w2[:, None]

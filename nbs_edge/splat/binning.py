@@ -16,7 +16,7 @@ class TileBins:
     """Intersections sorted by (tile id, depth); tile t owns rows tile_offsets[t]:tile_offsets[t+1]."""
 
     isect_gauss: Tensor  # [M] int32 Gaussian index of each intersection
-    isect_tile: Tensor  # [M] int64 tile id (row-major, tiles_x per row)
+    isect_tile: Tensor  # [M] int32 tile id (row-major, tiles_x per row)
     tile_offsets: Tensor  # [tiles_y * tiles_x + 1] int32
     tiles_x: int
     tiles_y: int
@@ -39,28 +39,29 @@ def bin_gaussians(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, he
     device = means2d.device
     with torch.no_grad():
         vis = torch.nonzero(radii > 0).squeeze(1)
-        order = vis[torch.argsort(depths[vis].float(), stable=True)]  # front to back
+        order = vis[torch.argsort(depths[vis], stable=True)]  # front to back
         m = means2d[order].float()
         r = radii[order].float()
-        tx0 = torch.clamp(torch.floor((m[:, 0] - r) / tile), 0, tiles_x).long()
-        tx1 = torch.clamp(torch.floor((m[:, 0] + r) / tile + 1), 0, tiles_x).long()
-        ty0 = torch.clamp(torch.floor((m[:, 1] - r) / tile), 0, tiles_y).long()
-        ty1 = torch.clamp(torch.floor((m[:, 1] + r) / tile + 1), 0, tiles_y).long()
+        tx0 = torch.clamp(torch.floor((m[:, 0] - r) / tile), 0, tiles_x)
+        tx1 = torch.clamp(torch.floor((m[:, 0] + r) / tile + 1), 0, tiles_x)
+        ty0 = torch.clamp(torch.floor((m[:, 1] - r) / tile), 0, tiles_y)
+        ty1 = torch.clamp(torch.floor((m[:, 1] + r) / tile + 1), 0, tiles_y)
         wx = tx1 - tx0
-        counts = wx * (ty1 - ty0)
+        counts = (wx * (ty1 - ty0)).to(torch.int32)
         total = int(counts.sum())
-        gauss = torch.repeat_interleave(order, counts, output_size=total)
-        starts = torch.repeat_interleave(torch.cumsum(counts, 0) - counts, counts, output_size=total)
-        local = torch.arange(total, device=device) - starts
-        src = torch.repeat_interleave(torch.arange(order.shape[0], device=device), counts, output_size=total)
-        wx_i = wx[src]
-        tile_x = tx0[src] + local % wx_i.clamp(min=1)
-        tile_y = ty0[src] + local // wx_i.clamp(min=1)
-        tile_id = tile_y * tiles_x + tile_x
-        tile_id, perm = torch.sort(tile_id, stable=True)  # stable: keeps depth order inside a tile
-        gauss = gauss[perm]
+        src = torch.repeat_interleave(torch.arange(order.shape[0], device=device, dtype=torch.int32), counts,
+                                      output_size=total).long()  # which Gaussian (depth rank) each row is
+        starts = (torch.cumsum(counts, 0) - counts)[src]
+        local = (torch.arange(total, device=device, dtype=torch.int32) - starts).float()
+        wx_i = wx[src].clamp(min=1)
+        # row-major walk over the Gaussian's tile rectangle; float division is exact for these small integers
+        ly = torch.floor((local + 0.5) / wx_i)
+        lx = local - ly * wx_i
+        tile_id = ((ty0[src] + ly) * tiles_x + (tx0[src] + lx)).to(torch.int32)
+        tile_id, perm = torch.sort(tile_id, stable=True)  # int32 sort is fast; stable keeps depth order
+        gauss = order[src[perm]]
         per_tile = torch.bincount(tile_id, minlength=tiles_x * tiles_y)
-        offsets = torch.zeros(tiles_x * tiles_y + 1, dtype=torch.int64, device=device)
+        offsets = torch.zeros(tiles_x * tiles_y + 1, dtype=torch.int32, device=device)
         offsets[1:] = torch.cumsum(per_tile, 0)
-    return TileBins(isect_gauss=gauss.to(torch.int32), isect_tile=tile_id, tile_offsets=offsets.to(torch.int32),
+    return TileBins(isect_gauss=gauss.to(torch.int32), isect_tile=tile_id, tile_offsets=offsets,
                     tiles_x=tiles_x, tiles_y=tiles_y, width=width, height=height)

@@ -2,7 +2,8 @@
 ``weights_only=True`` (no pickled code), written atomically (temporary file + rename).
 
 Layout: ``{"format": FORMAT, "version": VERSION, "step", "model", "optimizer", "strategy", "camera",
-"rng", "view_order", "views", "scene_extent", "config"}``. A file of another format or version
+"rng", "view_order", "views", "num_views", "scene_extent", "config"}`` (``config``: the train and
+splat sections as JSON values, for the record). A file of another format or version
 raises ``DataError`` before anything of a running trainer is touched.
 """
 

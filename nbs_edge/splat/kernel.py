@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ctypes
 import importlib.machinery
+import os
 from pathlib import Path
 
 import torch
@@ -77,6 +78,14 @@ def openmp_max_threads() -> int:
     return int(lib.nbs_raster_openmp_threads()) if lib is not None else 0
 
 
+def kernel_threads() -> int:
+    """OpenMP threads for one kernel call: NBS_RASTER_THREADS if set, else torch's intra-op thread count."""
+    env = os.environ.get("NBS_RASTER_THREADS")
+    if env and env.isdigit() and int(env) > 0:
+        return int(env)
+    return torch.get_num_threads()
+
+
 def _ptr(t: Tensor) -> int:
     return t.data_ptr()
 
@@ -100,7 +109,7 @@ class _CompositeFunction(torch.autograd.Function):
         out = torch.empty(H, W, D, dtype=torch.float32)
         t_final = torch.empty(H, W, dtype=torch.float32)
         last = torch.empty(H, W, dtype=torch.int32)
-        threads = torch.get_num_threads()
+        threads = kernel_threads()
         rc = lib.nbs_raster_forward(*_common_args(bins, inputs, D), _ptr(out), _ptr(t_final), _ptr(last), threads)
         if rc != 0:
             raise MemoryError(f"raster kernel forward failed (code {rc})")
@@ -121,14 +130,14 @@ class _CompositeFunction(torch.autograd.Function):
         g_alpha = (torch.zeros(bins.height, bins.width) if grad_alpha is None else grad_alpha).float().contiguous()
         rows = torch.empty(M, ROW_FIXED + D, dtype=torch.float32)
         rc = lib.nbs_raster_backward(*_common_args(bins, tuple(inputs), D), _ptr(t_final), _ptr(last),
-                                     _ptr(g_out), _ptr(g_alpha), _ptr(rows), torch.get_num_threads())
+                                     _ptr(g_out), _ptr(g_alpha), _ptr(rows), kernel_threads())
         if rc != 0:
             raise MemoryError(f"raster kernel backward failed (code {rc})")
         idx = bins.isect_gauss.long()
         summed = torch.zeros(N, ROW_FIXED + D, dtype=torch.float32).index_add_(0, idx, rows)
         dt_m, dt_q, dt_o, dt_f = ctx.dtypes
-        return (summed[:, 0:2].to(dt_m), summed[:, 2:5].to(dt_q), summed[:, 5].to(dt_o),
-                summed[:, 6:].to(dt_f), None)
+        return (summed[:, 0:2].to(dt_m), summed[:, 2:5].to(dt_q), summed[:, 5].to(dt_o),  # see ROW_FIXED
+                summed[:, ROW_FIXED:].to(dt_f), None)
 
 
 def composite_kernel(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tensor,

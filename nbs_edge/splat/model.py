@@ -25,7 +25,7 @@ from torch import Tensor
 
 from nbs_edge.config import LearningRates
 from nbs_edge.errors import DataError
-from nbs_edge.splat.sh import C0, eval_sh
+from nbs_edge.splat.sh import C0, sh_basis
 from nbs_edge.splat.types import RasterCamera, RenderOutput, empty_render
 
 PARAM_NAMES = ("means", "scales", "quats", "opacities", "sh0", "shN", "extras")
@@ -161,14 +161,20 @@ class Gaussians:
         return self.params["extras"]
 
     def colors_for(self, campos: Tensor, sh_degree: int) -> Tensor:
-        """View-dependent RGB [N, 3] seen from the camera centre ``campos`` [3] at the active SH degree."""
+        """View-dependent RGB [N, 3] seen from the camera centre ``campos`` [3] at the active SH degree.
+
+        Same values as ``clamp_min(eval_sh(d, [sh0, shN], dirs) + 0.5, 0)``; the DC band is added
+        separately so the coefficients are never concatenated (about 2x faster forward + backward).
+        """
         degree = min(sh_degree, self.sh_degree)
+        dc = self.params["sh0"][:, 0] * C0 + 0.5
         if degree == 0:
-            return torch.clamp_min(self.params["sh0"][:, 0] * C0 + 0.5, 0.0)
+            return torch.clamp_min(dc, 0.0)
         dirs = F.normalize(self.params["means"] - campos, dim=-1)
         k = (degree + 1) ** 2
-        coeffs = torch.cat([self.params["sh0"], self.params["shN"][:, : k - 1]], dim=1)
-        return torch.clamp_min(eval_sh(degree, coeffs, dirs) + 0.5, 0.0)
+        basis = sh_basis(degree, dirs)[:, 1:]  # [N, k - 1]
+        rest = torch.bmm(basis.unsqueeze(1), self.params["shN"][:, : k - 1]).squeeze(1)
+        return torch.clamp_min(dc + rest, 0.0)
 
     # ----------------------------------------------------------------- rendering
 
@@ -191,7 +197,8 @@ class Gaussians:
         colors = self.colors_for(campos, degree)
         if extras and self.num_extras:
             colors = torch.cat([colors, self.params["extras"]], dim=-1)
-        return rasterize(self.means, self.quats, self.scales, self.opacities, colors, camera,
+        # rasterize normalises the quaternions itself: pass the raw ones (one op less each way)
+        return rasterize(self.means, self.params["quats"], self.scales, self.opacities, colors, camera,
                          background=background, render_normals=normals, backend=backend)
 
     # ----------------------------------------------------------------- optimisation

@@ -22,6 +22,7 @@ from nbs_edge.splat.types import RasterCamera, RenderOutput, empty_render
 BACKENDS = ("auto", "kernel", "reference", "gsplat")
 ALPHA_EPS = 1e-6  # depth_normalized = depth / alpha where alpha > ALPHA_EPS
 _warned_missing_kernel = False
+_warned_missing_gsplat = False
 
 
 def rasterize(means: Tensor, quats: Tensor, scales: Tensor, opacities: Tensor, colors: Tensor,
@@ -77,7 +78,7 @@ def rasterize(means: Tensor, quats: Tensor, scales: Tensor, opacities: Tensor, c
 
 def resolve_backend(backend: str, means: Tensor) -> str:
     """auto -> gsplat on a GPU (if importable), else the C kernel, else the reference (one warning)."""
-    global _warned_missing_kernel
+    global _warned_missing_kernel, _warned_missing_gsplat
     if backend not in BACKENDS:
         raise DataError(f"rasterize: backend must be one of {BACKENDS}, got {backend!r}")
     if backend == "gsplat" or (backend == "auto" and means.is_cuda):
@@ -89,7 +90,11 @@ def resolve_backend(backend: str, means: Tensor) -> str:
             raise MissingExtraError("rasterize: backend 'gsplat' needs the [gpu] extra (pip install nbs-edge[gpu])")
     if backend == "reference":
         return "reference"
-    if means.is_cuda:
+    if means.is_cuda:  # no gsplat: the pure-torch reference also runs on the GPU
+        if not _warned_missing_gsplat:
+            warnings.warn("nbs_edge.splat: gsplat not installed ([gpu] extra); rendering CUDA tensors with the "
+                          "pure-torch reference rasterizer", RuntimeWarning, stacklevel=3)
+            _warned_missing_gsplat = True
         return "reference"
     if kernel_backend.available():
         return "kernel"
@@ -154,7 +159,12 @@ def validate_inputs(means: Tensor, quats: Tensor, scales: Tensor, opacities: Ten
     for name, t in tensors.items():
         if t.device != means.device:
             raise DataError(f"rasterize: {name} is on {t.device} but means is on {means.device}")
-        _check_finite(name, t.detach())
+        if not torch.is_floating_point(t):
+            raise DataError(f"rasterize: {name} must be a floating-point tensor, got {t.dtype}")
+    flat = torch.cat([t.detach().reshape(-1).to(means.dtype) for t in tensors.values()])
+    if not bool(torch.isfinite(flat).all()):  # one pass over everything; name the culprit only on failure
+        for name, t in tensors.items():
+            _check_finite(name, t.detach())
     if N:
         if bool((scales.detach() <= 0).any()):
             raise DataError("rasterize: scales must be activated (> 0); got a non-positive scale")

@@ -83,6 +83,7 @@ class Trainer:
         self.strategy.reset_stats(model.num_gaussians)
         self.cameras = CameraCorrections(0, self.cfg.lr.camera, self.cfg.camera_opt.enabled)
         self.last: StepResult | None = None
+        self._fixed_background: Tensor | None = None
         for v in views:
             self.add_view(v)
 
@@ -186,6 +187,16 @@ class Trainer:
             terms["camera_l2"] = self.cfg.camera_opt.l2 * self.cameras.penalty(index)
         return terms
 
+    def _background(self) -> Tensor:
+        """[3 + E] background of this step: random RGB (trainer RNG) or the configured colour; extras 0."""
+        channels = 3 + self.model.num_extras
+        if self.splat.random_background:
+            return torch.cat([torch.rand(3, generator=self.generator), torch.zeros(channels - 3)])
+        if self._fixed_background is None or self._fixed_background.shape[0] != channels:
+            rgb = torch.tensor(self.splat.background, dtype=torch.float32)
+            self._fixed_background = torch.cat([rgb, torch.zeros(channels - 3)])
+        return self._fixed_background
+
     def _step(self) -> StepResult:
         t0 = time.perf_counter()
         step = self.step_count + 1
@@ -195,10 +206,7 @@ class Trainer:
         if self.cameras.enabled:
             cam = type(cam)(viewmat=self.cameras.apply(index, cam.viewmat), K=cam.K, width=cam.width,
                             height=cam.height, near=cam.near, far=cam.far)
-        if self.splat.random_background:
-            background = torch.rand(3, generator=self.generator)
-        else:
-            background = torch.tensor(self.splat.background, dtype=torch.float32)
+        background = self._background()
         need_normals = self.cfg.losses.normal > 0 and (view.normals is not None or view.depth is not None)
         for group in self.optimizer.param_groups:
             if group["name"] == "means":
@@ -219,12 +227,12 @@ class Trainer:
             self.cameras.step()
         report = self.strategy.step_post_backward(self.model, self.optimizer, out, step, self.generator)
         self.step_count = step
-        return StepResult(step=step, loss=float(loss.detach()), terms={k: float(v.detach()) for k, v in terms.items()}, view=index,
-                          num_gaussians=self.model.num_gaussians, densify=report,
-                          seconds=time.perf_counter() - t0)
+        values = {k: float(v.detach()) for k, v in terms.items()}
+        return StepResult(step=step, loss=float(loss.detach()), terms=values, view=index,
+                          num_gaussians=self.model.num_gaussians, densify=report, seconds=time.perf_counter() - t0)
 
     def _check_grads(self, step: int, view: TrainingView) -> None:
-        """DataError if any gradient holds NaN/inf (one reduction per tensor: a NaN or inf makes the sum non-finite)."""
+        """DataError if a gradient holds NaN/inf (one sum per tensor: any NaN/inf makes it non-finite)."""
         params = list(self.model.params.items()) + [("camera", self.cameras.deltas)]
         named = [(name, p.grad) for name, p in params if p.grad is not None]
         if not named:
@@ -264,7 +272,8 @@ class Trainer:
                     "camera": self.cameras.state_dict(), "rng": self.generator.get_state(),
                     "view_order": list(self._order), "scene_extent": self.scene_extent,
                     "views": [v.to_dict() for v in self.views] if include_views else [],
-                    "num_views": len(self.views)}
+                    "num_views": len(self.views),
+                    "config": {"train": self.cfg.model_dump(mode="json"), "splat": self.splat.model_dump(mode="json")}}
 
     def save_checkpoint(self, path: str | Path, include_views: bool = True) -> Path:
         return write_checkpoint(self.state_dict(include_views), path)
@@ -307,6 +316,12 @@ class Trainer:
             self._order = [int(i) for i in state["view_order"]]
             self.scene_extent = float(state["scene_extent"])
             self.step_count = int(state["step"])
+
+    def refined_pose(self, index: int) -> np.ndarray:
+        """T_world_camera [4, 4] float64 of view ``index`` with its learned correction applied."""
+        with self._lock:
+            T = torch.from_numpy(self.views[index].T_world_camera)
+            return self.cameras.corrected_T_world_camera(index, T).numpy()
 
     def export_ply(self, path: str | Path) -> Path:
         from nbs_edge.splat.ply import save_ply

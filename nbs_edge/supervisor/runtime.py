@@ -55,7 +55,8 @@ class RunStats:
     """Figures of one run (also in metrics.json)."""
 
     view_steps: list[int] = field(default_factory=list)  # training step at which each view was added
-    move_windows: list[tuple[int, int]] = field(default_factory=list)  # (step at move start, step at move end)
+    # (step at move start, step at move end, the training thread's step cap during the move)
+    move_windows: list[tuple[int, int, int]] = field(default_factory=list)
     acquisition_windows: list[tuple[float, float, int, int]] = field(default_factory=list)  # t0, t1, step0, step1
     selection_s: list[float] = field(default_factory=list)
     history: list[dict[str, float]] = field(default_factory=list)
@@ -218,8 +219,9 @@ class Supervisor:
         b = self.cfg.supervisor.budgets
         step0 = self._step()
         async with hard_budget("move", b.move_timeout_s, self.events):
-            state = await self.arm.move_joints(cand.q, timeout=b.move_timeout_s)
-        self.stats.move_windows.append((step0, self._step()))
+            state = await self.arm.move_to_pose(cand.T_base_tcp, timeout=b.move_timeout_s)
+        cap = self.thread.max_steps if self.thread is not None else step0
+        self.stats.move_windows.append((step0, self._step(), cap))
         if self.writer is not None:
             self.writer.write_arm_state(state, self.cfg.arm.id)
         return state
@@ -258,10 +260,8 @@ class Supervisor:
         assert self.selector is not None
         n = cfg.supervisor.initial_views
         state = await self.arm.state()
-        center = np.asarray(cfg.scene.object_center, dtype=np.float64)
-        rng = np.random.default_rng([cfg.scene.seed, 0x1417])
-        cands = await asyncio.to_thread(self.selector.generator.generate, center, 3 * n, rng, state.joint_positions,
-                                        20)
+        self.selector.set_pool(self.support.candidate_pool() if self.support is not None else None)
+        cands = await asyncio.to_thread(self.selector.propose, state.joint_positions, 3 * n)
         if len(cands) < n:
             raise CriticalFailure(f"initial views: only {len(cands)} of {n} feasible poses found")
         views: list[TrainingView] = []
@@ -276,6 +276,7 @@ class Supervisor:
                     raise
                 self.events.emit(Event("fallback", "initial_views", f"pose skipped: {exc}"))
                 continue
+            self.selector.mark_taken(cand)
             record_view(self.writer, frame, view, cfg.camera.id, 0, "initial")  # type: ignore[arg-type]
             views.append(view)
             prior_pairs.append(pair)
@@ -348,16 +349,21 @@ class Supervisor:
         sup = cfg.supervisor
         done_views = len(self.stats.view_steps)
         selection_steps = [min(total - 1, sup.select_every * (k + 1)) for k in range(sup.views_to_add)]
+        # training may run ahead of a pending acquisition only up to the next selection point, so a
+        # slow acquisition delays the schedule instead of leaving a view untrained at the end
+        caps = selection_steps[1:] + [total]
         with self._status_display(total) as status:
             self._status = status
+            pending = [k for k in range(len(selection_steps)) if k >= done_views]
+            self.thread.set_max_steps(caps[pending[0]] if pending else total)
             self.thread.start()
-            for k, at_step in enumerate(selection_steps):
-                if k < done_views:
-                    continue
-                await self._wait_for_step(at_step)
+            for k in pending:
+                await self._wait_for_step(selection_steps[k])
                 if k == 0 and self.stats.initial_eval is None:
                     self.stats.initial_eval = await self._evaluate_heldout()
                 await self._acquisition_round(k)
+                self.thread.set_max_steps(caps[k + 1] if k + 1 < len(caps) else total)
+            self.thread.set_max_steps(total)
             while self.thread.alive and self.thread.step < total:
                 await asyncio.sleep(0.05)
                 self._raise_if_training_died()
@@ -371,7 +377,7 @@ class Supervisor:
 
     async def _wait_for_step(self, step: int) -> None:
         assert self.thread is not None
-        while self.thread.step < step:
+        while self.thread.step < min(step, self.thread.max_steps):
             self._raise_if_training_died()
             if not self.thread.alive:
                 return
@@ -405,10 +411,11 @@ class Supervisor:
             return await self._acquire(cand, first=False, kind="nbv")
 
         try:
-            _, (frame, view, _pair) = await first_that_works("move", outcome.ranked, take, self.events)
+            used, (frame, view, _pair) = await first_that_works("move", outcome.ranked, take, self.events)
         except DeviceOperationError as exc:
             self.events.emit(Event("failure", "acquisition", f"round {k} skipped: {exc}"))
             return
+        self.selector.mark_taken(outcome.ranked[used])
         step_added = await self.thread.call_between_steps(lambda: (self.trainer.add_view(view), self.trainer.step_count)[1])
         record_view(self.writer, frame, view, cfg.camera.id, step_added, "nbv")
         self.stats.view_steps.append(step_added)

@@ -39,10 +39,32 @@ class Selector:
         self._h_train: HTrain | None = None
         self._h_views: set[str] = set()
         self._h_n = -1
+        self.pool: np.ndarray | None = None  # [M, 4, 4] fixed candidate camera poses (replay), else sampled
+        self._pool_used: set[int] = set()
 
-    def propose(self, q_current: np.ndarray | None) -> list[CandidatePose]:
-        center = np.asarray(self.cfg.scene.object_center, dtype=np.float64)
-        return self.generator.generate(center, self.cfg.planning.candidates, self.rng, q_current=q_current)
+    def set_pool(self, poses: np.ndarray | None) -> None:
+        self.pool = poses if poses is not None and len(poses) else None
+
+    def propose(self, q_current: np.ndarray | None, n: int | None = None) -> list[CandidatePose]:
+        """Up to n feasible candidates: sampled on the sphere, or drawn from the unused pool poses."""
+        n = self.cfg.planning.candidates if n is None else n
+        if self.pool is None:
+            center = np.asarray(self.cfg.scene.object_center, dtype=np.float64)
+            return self.generator.generate(center, n, self.rng, q_current=q_current, max_rounds=20)
+        free = [i for i in range(len(self.pool)) if i not in self._pool_used]
+        pick = self.rng.permutation(free)[: 2 * n].tolist() if free else []
+        cands = self.generator.evaluate(self.pool[pick], q_current) if pick else []
+        out = []
+        for i, c in zip(pick, cands, strict=True):
+            if c.feasible:
+                c.pool_index = i
+                out.append(c)
+        return out[:n]
+
+    def mark_taken(self, cand: CandidatePose) -> None:
+        i = getattr(cand, "pool_index", None)
+        if i is not None:
+            self._pool_used.add(int(i))
 
     def _h_train_for(self, model: Gaussians, views: Sequence[TrainingView], sh_degree: int) -> HTrain | None:
         if not isinstance(self.strategy, FisherStrategy) or not views:

@@ -61,7 +61,11 @@ class TrainingThread:
             self._wake.set()
 
     def extend(self, extra_steps: int) -> None:
-        self.max_steps += extra_steps
+        self.set_max_steps(self.max_steps + extra_steps)
+
+    def set_max_steps(self, max_steps: int) -> None:
+        """Train up to this step, then idle (queued calls still run) until raised again."""
+        self.max_steps = max_steps
         self._wake.set()
 
     def join(self, timeout: float | None = None) -> None:

@@ -10,11 +10,11 @@ from nbs_edge.fisher.hessian import (
     GramUnavailableError,
     bruteforce_hessian,
     compute_hessian,
+    exact_hessian,
+    gradient_squared_shortcut,
+    gram_available,
     hessian_from_jacobians,
     jacobians,
-    exact_hessian,
-    gram_available,
-    gradient_squared_shortcut,
 )
 from nbs_edge.fisher.params import GROUPS, GaussianParams
 from nbs_edge.splat.types import RasterCamera
@@ -153,3 +153,17 @@ def test_bad_method_and_variant(tiny):
         compute_hessian(params, cam, "magic")
     with pytest.raises(DataError, match="variant"):
         compute_hessian(params, cam, "exact", variant="sum")
+
+
+def test_float32_exact_agrees_with_float64_on_a_larger_scene():
+    """Running sums over a whole chunk are differenced per pixel: they must not lose float32 precision."""
+    p64 = make_params(600, seed=4, spread=0.8, size=0.03)
+    cam64 = camera_looking_at((0.0, 0.0, 0.0), size=64, focal=60.0)
+    cam32 = RasterCamera(viewmat=cam64.viewmat.float(), K=cam64.K.float(), width=64, height=64)
+    h64 = exact_hessian(p64, cam64, "per_channel")
+    h32 = exact_hessian(p64.to(torch.float32), cam32, "per_channel")
+    for output in ("rgb", "depth"):
+        a, b = getattr(h32, output).double(), getattr(h64, output)
+        big = b > 1e-3 * b.max()
+        assert float(((a - b).abs()[big] / b[big]).median()) < 1e-4
+        assert _rel(a, b) < 1e-2

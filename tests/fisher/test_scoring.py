@@ -110,7 +110,7 @@ def test_htrain_follows_densification():
     assert acc.num_gaussians == 5 and float(acc.rgb[3:].abs().max()) == 0.0
     acc.extend(1, parents=torch.tensor([1]))  # a clone of row 1 inherits it
     torch.testing.assert_close(acc.rgb[5], before[0])
-    acc.select(torch.tensor([True, False, True, True, True, True]))
-    assert acc.num_gaussians == 5
+    acc.select(torch.tensor([True, False, True, True, False, True]))
+    assert acc.num_gaussians == 4
     with pytest.raises(DataError, match="does not match"):
         acc.add(_h(9))

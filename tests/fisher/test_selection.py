@@ -30,9 +30,12 @@ class _FixedHessians(FisherStrategy):
     def __init__(self, table, cost_s=0.0, **kw):
         super().__init__(ScoreWeights.preset("depth"), lam=1e-3, **kw)
         self.table, self.cost_s = table, cost_s
+        self.durations: list[float] = []
 
     def hessian(self, params, camera, background=None):
+        t0 = time.perf_counter()
         time.sleep(self.cost_s)
+        self.durations.append(time.perf_counter() - t0)
         return self.table[id(camera)]
 
 
@@ -43,6 +46,7 @@ def _hess(rows: list[float]) -> ViewHessian:
 
 
 def _ctx(**kw) -> SelectionContext:
+    kw.setdefault("h_train", HTrain(N, P))
     return SelectionContext(params=object(), **kw)  # the fixed-Hessian strategy never reads params
 
 
@@ -64,7 +68,8 @@ def test_anytime_stops_at_budget_with_best_so_far():
     sel = s.select(cams, _ctx(), budget_s=0.12)
     took = time.perf_counter() - t0
     assert 1 <= sel.n_scored < 10
-    assert took <= 0.12 + 0.05 + 0.05  # at most one candidate's cost over (plus scheduling slack)
+    # at most one candidate's cost over the budget (plus slack for scoring and scheduling)
+    assert took <= 0.12 + max(s.durations) + 0.05
     assert sel.best == sel.n_scored - 1  # scores grow with the index: best so far is the last scored
     assert all(math.isnan(x) for x in sel.scores[sel.n_scored:])
     zero = s.select(cams, _ctx(), budget_s=0.0)

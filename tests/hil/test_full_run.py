@@ -52,9 +52,12 @@ def test_views_added_at_the_configured_steps(finished_run):
 def test_training_never_stalled_during_moves(finished_run):
     _, _, sup, _ = finished_run
     nbv_moves = sup.stats.move_windows[-2:]  # the moves of the acquisition rounds (training already running)
-    assert nbv_moves
-    for step0, step1 in nbv_moves:
-        assert step1 > step0, f"training did not advance during a move ({step0} -> {step1})"
+    assert len(nbv_moves) == 2
+    for step0, step1, cap in nbv_moves:
+        # steps advanced while the arm moved, unless training was held at the schedule's cap (the next
+        # selection point) because this acquisition ran late
+        assert step1 > step0 or step0 >= cap, f"training stalled during a move ({step0} -> {step1}, cap {cap})"
+    assert any(step1 > step0 for step0, step1, _ in nbv_moves)
 
 
 def test_every_view_from_a_feasible_pose(finished_run):

@@ -23,8 +23,8 @@ def recorded_view_names(path: Path) -> list[str]:
 
 
 def test_kill9_then_resume(tmp_path):
-    cfg = tiny_config(train={"steps": 400, "checkpoint_every": 20},
-                      supervisor={"select_every": 60, "views_to_add": 4})
+    cfg = tiny_config(train={"steps": 240, "checkpoint_every": 20},
+                      supervisor={"select_every": 60, "views_to_add": 3})
     cfg_file = tmp_path / "cfg.toml"
     cfg_file.write_text(config_to_toml(cfg))
     out = tmp_path / "session"

@@ -85,7 +85,8 @@ def test_emergency_stop_overtakes_pending_requests(kin):
             assert time.monotonic() - t0 < 1.0  # did not wait for the 1.5 s replies
             assert twin.arm.estopped and not twin.arm.moving
             assert not all(p.done() for p in pending)
-            move.cancel()
+            for task in (*pending, move):
+                task.cancel()
             await asyncio.gather(*pending, move, return_exceptions=True)
 
     run(scenario())

@@ -89,3 +89,32 @@ def test_lost_connection_mid_move_reports_disconnected(kin):
             await arm.close()
 
     run(scenario())
+
+
+@pytest.mark.parametrize("io_thread", [True, False])
+def test_blocked_application_loop_does_not_silence_the_session(kin, io_thread):
+    """CPU work blocking the app's loop mid-move: with the I/O thread keep-alive goes on and the move
+    ends; without it the controller (twin in its own thread) hears nothing and stops the move."""
+    cfg = ArmConfig(type="kortex", id="gen3", host="127.0.0.1", port=10000, username=USER, password=PASSWORD,
+                    options={"start_twin": True, "twin_port": 0, "connection_inactivity_ms": 600,
+                             "io_thread": io_thread})
+    arm = KortexArm(cfg, kin)
+
+    async def scenario():
+        async with arm:
+            s = await arm.read(2.0)
+            target = s.joint_positions.copy()
+            target[0] += 0.8  # 1 s at the default 0.8 rad/s
+            move = asyncio.ensure_future(arm.move_joints(target, timeout=10.0))
+            await asyncio.sleep(0.2)
+            import time
+
+            time.sleep(1.2)  # the application's loop is blocked (e.g. a training step)
+            if io_thread:
+                after = await move
+                assert np.isclose(np.cos(after.joint_positions[0] - target[0]), 1.0)
+            else:
+                with pytest.raises(DeviceOperationError, match="aborted"):
+                    await move
+
+    run(scenario())

@@ -177,8 +177,10 @@ def test_tactile_twin_follows_the_arm_and_touches_the_table():
             arm.world.set_tcp_pose(T_sensor @ np.linalg.inv(arm.world.T_tcp_sensor))
             for _ in range(2):
                 frame = await tac.read(5.0)
-            gt = tac.ground_truth()
-            assert gt.in_contact
+            gt = tac.ground_truth(frame.provenance.seq)
+            assert gt is tac.ground_truth() and gt.in_contact
+            with pytest.raises(DataError, match="gone"):
+                tac.ground_truth(frame.provenance.seq + 100)
             assert np.allclose(gt.contact_points_base[:, 2], 0.0, atol=2e-3)
             assert rotation_angle(frame.T_base_sensor[:3, :3].T @ T_sensor[:3, :3]) < 1e-9
 

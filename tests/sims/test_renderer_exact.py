@@ -115,3 +115,18 @@ def test_bad_pose_is_a_data_error():
         r.render(CAM, np.full((4, 4), np.nan))
     with pytest.raises(DataError, match="rigid"):
         r.render(CAM, np.diag([2.0, 1.0, 1.0, 1.0]))
+
+
+def test_hits_project_back_to_their_pixel_centres_with_distortion():
+    cam = PinholeCamera(48, 36, 40.0, 41.0, 24.3, 17.8, (-0.12, 0.03, 0.001, -0.002))
+    T = look_at([0.3, -0.2, 0.9], [0.0, 0.0, 0.0], up=(0.0, 0.0, 1.0))
+    res = Renderer(scene_of(plane_object(0.0), sphere_object((0.0, 0.0, 0.1), 0.1, subdivisions=3))).render(cam, T)
+    pts_cam = cam.backproject_depth(res.depth)  # z-depth convention: unproject(uv, z)
+    uv, ok = cam.project(pts_cam[res.hit])
+    assert ok.all()
+    assert np.allclose(uv, cam.pixel_grid()[res.hit], atol=1e-4)
+    # and the points lie on the surfaces: the plane pixels at world z = 0
+    from nbs_edge.geometry import transform_points
+
+    world = transform_points(T, pts_cam[res.instances == 1])
+    assert np.max(np.abs(world[:, 2])) < 1e-4

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from contextlib import contextmanager
 
+import pytest
 import torch
 
 from nbs_edge.config import SplatConfig, TrainConfig
@@ -37,6 +38,13 @@ def one_thread():
         yield
     finally:
         torch.set_num_threads(before)
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Autouse in every module that imports it: each test runs with one torch thread."""
+    with one_thread():
+        yield
 
 
 def scene(n: int = 300, size: int = 32, views: int = 5, seed: int = 0, backend: str = "reference"):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from splat_train_utils import one_thread, random_gaussians
+from splat_train_utils import one_thread, one_torch_thread, random_gaussians  # noqa: F401 (autouse fixture)
 
 from nbs_edge.errors import DataError
 from nbs_edge.geometry import PinholeCamera, axis_angle_to_matrix, look_at

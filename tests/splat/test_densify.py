@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import torch
-from splat_train_utils import random_gaussians
+from splat_train_utils import one_torch_thread, random_gaussians  # noqa: F401 (autouse fixture)
 
 from nbs_edge.config import DensifyConfig, LearningRates
 from nbs_edge.geometry import PinholeCamera, look_at

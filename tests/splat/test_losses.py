@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 from skimage.metrics import structural_similarity
+from splat_train_utils import one_torch_thread  # noqa: F401 (autouse fixture)
 
 from nbs_edge.geometry import PinholeCamera
 from nbs_edge.splat import losses as L

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 from skimage.metrics import peak_signal_noise_ratio, structural_similarity
-from splat_train_utils import scene
+from splat_train_utils import one_torch_thread, scene  # noqa: F401 (autouse fixture)
 
 from nbs_edge.errors import DataError
 from nbs_edge.splat import metrics as M

@@ -6,7 +6,7 @@ import math
 
 import pytest
 import torch
-from splat_train_utils import random_gaussians
+from splat_train_utils import one_torch_thread, random_gaussians  # noqa: F401 (autouse fixture)
 
 from nbs_edge.config import LearningRates
 from nbs_edge.errors import DataError
@@ -58,11 +58,20 @@ def test_colors_for_matches_eval_sh_with_view_direction():
     with torch.no_grad():
         m.params["shN"].normal_(0, 0.3, generator=torch.Generator().manual_seed(2))
     campos = torch.tensor([1.0, -0.5, 0.7])
-    for degree in (0, 1, 3):
-        dirs = m.means.detach() - campos
+    weights = torch.randn(20, 3, generator=torch.Generator().manual_seed(4))
+    for degree in (0, 1, 2, 3):
+        dirs = m.means - campos
         dirs = dirs / dirs.norm(dim=-1, keepdim=True)
-        ref = (eval_sh(degree, m.sh_coeffs.detach(), dirs) + 0.5).clamp_min(0)
-        assert torch.allclose(m.colors_for(campos, degree).detach(), ref, atol=1e-6)
+        ref = (eval_sh(degree, m.sh_coeffs, dirs) + 0.5).clamp_min(0)
+        ours = m.colors_for(campos, degree)
+        assert torch.allclose(ours, ref, atol=1e-6)
+        names = ["means", "sh0", "shN"]
+        g_ref = torch.autograd.grad((ref * weights).sum(), [m.params[k] for k in names], allow_unused=True)
+        g_ours = torch.autograd.grad((ours * weights).sum(), [m.params[k] for k in names], allow_unused=True)
+        for name, a, b in zip(names, g_ref, g_ours, strict=True):
+            a = torch.zeros_like(m.params[name]) if a is None else a
+            b = torch.zeros_like(m.params[name]) if b is None else b
+            assert torch.allclose(a, b, atol=1e-5), (degree, name)
 
 
 def test_render_is_rasterize_of_activated_params_with_extras():

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from splat_train_utils import random_gaussians
+from splat_train_utils import one_torch_thread, random_gaussians  # noqa: F401 (autouse fixture)
 
 from nbs_edge.errors import DataError
 from nbs_edge.splat.ply import load_ply, save_ply

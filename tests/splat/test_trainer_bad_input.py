@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from splat_train_utils import fast_config, perturbed_init, scene
+from splat_train_utils import fast_config, one_torch_thread, perturbed_init, scene  # noqa: F401 (autouse fixture)
 
 from nbs_edge.config import SplatConfig
 from nbs_edge.errors import DataError

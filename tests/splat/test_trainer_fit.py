@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from splat_train_utils import perturbed_init, scene
+from splat_train_utils import one_torch_thread, perturbed_init, scene  # noqa: F401 (autouse fixture)
 
 from nbs_edge.config import SplatConfig, TrainConfig
 from nbs_edge.splat.trainer import Trainer

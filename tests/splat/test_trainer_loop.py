@@ -7,7 +7,7 @@ import threading
 import numpy as np
 import pytest
 import torch
-from splat_train_utils import fast_config, perturbed_init, scene
+from splat_train_utils import fast_config, one_torch_thread, perturbed_init, scene  # noqa: F401 (autouse fixture)
 
 from nbs_edge.config import SplatConfig, TrainConfig
 from nbs_edge.errors import DataError
@@ -84,6 +84,16 @@ def test_schedules_sh_degree_means_lr_and_densify(small_scene):
     expected = t.scene_extent * 1.6e-4 * (1.6e-6 / 1.6e-4) ** (7 / 50)
     assert lr == pytest.approx(expected, rel=1e-9)
     assert t.strategy.refinements == 2  # steps 3 and 6 (after a 2-step warm-up)
+    # after clone/split/prune the optimizer holds exactly the model's tensors, with matching state rows
+    by_name = {g["name"]: g["params"][0] for g in t.optimizer.param_groups}
+    stated = [name for name, p in t.model.params.items() if t.optimizer.state.get(p)]
+    assert {"means", "scales", "quats", "opacities", "sh0"} <= set(stated)  # shN: no gradient at SH degree 0
+    for name, p in t.model.params.items():
+        assert by_name[name] is p
+        if name in stated:
+            assert t.optimizer.state[p]["exp_avg"].shape == p.shape
+    assert set(t.optimizer.state) <= set(t.model.params.values())
+    assert t.strategy.grad2d.shape == (t.model.num_gaussians,)
 
 
 def test_scene_extent_from_cameras_and_points(small_scene):
@@ -133,3 +143,16 @@ def test_progress_bar_run_and_ply_export(small_scene, tmp_path):
     assert len(results) == 3 and t.step_count == 3
     back = load_ply(t.export_ply(tmp_path / "m.ply"))
     assert torch.equal(back.params["means"], t.model.params["means"].detach())
+
+
+def test_refined_pose_applies_the_learned_correction(small_scene):
+    from nbs_edge.geometry import axis_angle_to_matrix, inverse, make_pose
+
+    t = _trainer(small_scene)
+    t.train(4)
+    for i in range(3):
+        d = t.cameras.deltas.detach()[i].double().numpy()
+        assert np.abs(d).sum() > 0
+        C = make_pose(axis_angle_to_matrix(d[:3]), d[3:])
+        expected = inverse(C @ inverse(t.views[i].T_world_camera))
+        np.testing.assert_allclose(t.refined_pose(i), expected, atol=1e-6)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import torch
-from splat_train_utils import fast_config, perturbed_init, scene
+from splat_train_utils import fast_config, one_torch_thread, perturbed_init, scene  # noqa: F401 (autouse fixture)
 
 from nbs_edge.splat.model import PARAM_NAMES
 from nbs_edge.splat.trainer import Trainer

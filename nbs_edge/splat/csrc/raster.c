@@ -9,14 +9,21 @@
  * Inputs are per Gaussian; intersections (tile, Gaussian) are sorted by tile then depth and tile t
  * owns rows tile_offsets[t] .. tile_offsets[t+1]-1 of isect_gauss.
  *
- * Loops: Gaussian outer, the 256 pixels of a tile inner (SIMD over pixels), pixel state in
- * channel-major scratch arrays.  The backward walks each tile back to front, reconstructing T by
- * division (T_final and the per-pixel contributor count come from the forward), and writes one
- * gradient row per intersection: [dmean2d (2), dconic (3), dopacity (1), dfeatures (D)].
- * The per-Gaussian step of the backward is split in two: `bwd_pixel_terms` computes, per pixel,
- * dL/dalpha and the pieces of dalpha/d(mean2d, conic, opacity); `bwd_accumulate_row` reduces them
- * into the row.  A FisherRF Gram mode only needs a different accumulate step (outer products of
- * dalpha/ds weighted by (dC/dalpha)^2) sharing the same sweep.
+ * Loops: Gaussian outer, the pixels of a tile inner (SIMD over pixels), pixel state in channel-major
+ * scratch arrays.  Inside a tile, pixels are stored by column half (8 columns), then row, then column,
+ * so the rows of one half form a contiguous range: each Gaussian visits only the half-rows its
+ * alpha >= 1/255 ellipse can reach (a conservative bound, so the result is exactly that of visiting
+ * all 256 pixels) and skips half-rows whose pixels have all finished.
+ * The backward walks each tile back to front, reconstructing T by division (T_final and the
+ * per-pixel contributor count come from the forward), and writes one gradient row per intersection:
+ * [dmean2d (2), dconic (3), dopacity (1), dfeatures (D)].
+ * The per-Gaussian step of the backward is split in two: `bwd_pixel_terms` recomputes alpha and T
+ * and leaves, per pixel, dL/dalpha and the pieces of dalpha/d(mean2d, conic, opacity) in PixelTerms
+ * (it also reduces the feature gradients); `bwd_accumulate_row` reduces them into the row.  A FisherRF
+ * Gram mode (FISHERRF.md) is a second entry point sharing this sweep: it needs per pixel
+ * dC/dalpha = T_i f - (after + T_final bg) / (1 - alpha) per channel, which PixelTerms already holds
+ * in parts (t_i, ra, after), and q = dalpha/ds from vis_o, dx, dy, and accumulates G += (dC/dalpha)^2 q q^T
+ * per intersection row instead of the gradient.
  */
 #include <math.h>
 #include <stdint.h>
@@ -89,35 +96,57 @@ static inline Splat load_splat(const Scene *s, int32_t g) {
     return p;
 }
 
-/* Pixel rows of the tile (origin y0) where alpha can reach 1/255, as a flat pixel range [p0, p1).
- * alpha >= 1/255 needs sigma <= ln(255 o); the ellipse 0.5 d^T Q d <= t spans |dy| <= sqrt(2 t cov_yy)
- * with cov = Q^-1.  Margins keep the range conservative, so skipping the other rows is exact.
- * Rows with row_live[r] == 0 (every pixel finished) are trimmed from both ends. */
-static inline int splat_rows(const Splat *g, int y0, const int32_t *row_live, int *p0, int *p1) {
+/* Tile-local pixel index p = h * HPIX + r * HALF + c: column half h, row r, column c inside the half. */
+#define HALF 8
+#define HPIX (TILE * HALF)
+#define NHALFROWS (2 * TILE)
+static inline int local_x(int p) { return (p / HPIX) * HALF + (p % HALF); }
+static inline int local_y(int p) { return (p % HPIX) / HALF; }
+
+/* Up to two contiguous pixel ranges [q0, q1) (one per column half). */
+typedef struct {
+    int n;
+    int q0[2], q1[2];
+} Span;
+
+/* Pixels of the tile (origin x0, y0) where alpha can reach 1/255.  alpha >= 1/255 needs
+ * sigma <= ln(255 o); the ellipse 0.5 d^T Q d <= t spans |dx| <= sqrt(2 t cov_xx), |dy| <= sqrt(2 t cov_yy)
+ * with cov = Q^-1.  Margins keep the bound conservative, so skipping the other pixels is exact.
+ * Half-rows with live[h * TILE + r] == 0 (every pixel finished) are trimmed from both ends. */
+static inline int splat_span(const Splat *g, int x0, int y0, const int32_t *live, Span *sp) {
+    sp->n = 0;
     if (!(g->o >= ALPHA_MIN)) return 0;
-    int lo = 0, hi = TILE - 1;
+    int r_lo = 0, r_hi = TILE - 1, c_lo = 0, c_hi = TILE - 1;
     double det = (double)g->a * g->c - (double)g->b * g->b;
-    if (det > 0.0 && g->a > 0.0f) {
+    if (det > 0.0 && g->a > 0.0f && g->c > 0.0f) {
         double t = log(255.0 * (double)g->o) * 1.001 + 1e-3;
-        double ey = sqrt(2.0 * t * (double)g->a / det) + 0.05;
-        double flo = ceil((double)g->my - ey - (double)y0 - 0.5), fhi = floor((double)g->my + ey - (double)y0 - 0.5);
-        lo = flo < 0.0 ? 0 : (flo > TILE ? TILE : (int)flo);
-        hi = fhi > TILE - 1 ? TILE - 1 : (fhi < -1.0 ? -1 : (int)fhi);
+        double ey = sqrt(2.0 * t * (double)g->a / det) + 0.05, ex = sqrt(2.0 * t * (double)g->c / det) + 0.05;
+        double lo = ceil((double)g->my - ey - y0 - 0.5), hi = floor((double)g->my + ey - y0 - 0.5);
+        double clo = ceil((double)g->mx - ex - x0 - 0.5), chi = floor((double)g->mx + ex - x0 - 0.5);
+        if (hi < 0.0 || lo > TILE - 1 || chi < 0.0 || clo > TILE - 1) return 0;
+        r_lo = lo < 0.0 ? 0 : (int)lo;
+        r_hi = hi > TILE - 1 ? TILE - 1 : (int)hi;
+        c_lo = clo < 0.0 ? 0 : (int)clo;
+        c_hi = chi > TILE - 1 ? TILE - 1 : (int)chi;
     }
-    while (lo <= hi && !row_live[lo]) ++lo;
-    while (hi >= lo && !row_live[hi]) --hi;
-    if (lo > hi) return 0;
-    *p0 = lo * TILE;
-    *p1 = (hi + 1) * TILE;
-    return 1;
+    for (int h = c_lo / HALF; h <= c_hi / HALF; ++h) {
+        int lo = r_lo, hi = r_hi;
+        while (lo <= hi && !live[h * TILE + lo]) ++lo;
+        while (hi >= lo && !live[h * TILE + hi]) --hi;
+        if (lo > hi) continue;
+        sp->q0[sp->n] = h * HPIX + lo * HALF;
+        sp->q1[sp->n] = h * HPIX + (hi + 1) * HALF;
+        sp->n++;
+    }
+    return sp->n > 0;
 }
 
-/* row_live[r] = number of nonzero flags[p] in each tile row r. */
-static inline void count_rows(const int32_t *flags, int32_t *row_live) {
-    for (int r = 0; r < TILE; ++r) {
-        int32_t n = 0;
-        for (int c = 0; c < TILE; ++c) n += flags[r * TILE + c] != 0;
-        row_live[r] = n;
+/* live[h * TILE + r] = whether any flag of half-row (h, r) is nonzero. */
+static inline void live_half_rows(const int32_t *flags, int32_t *live) {
+    for (int hr = 0; hr < NHALFROWS; ++hr) {
+        int32_t any = 0;
+        for (int c = 0; c < HALF; ++c) any |= flags[hr * HALF + c] != 0;
+        live[hr] = any;
     }
 }
 
@@ -125,7 +154,7 @@ static inline void count_rows(const int32_t *flags, int32_t *row_live) {
 static void tile_pixels(const Scene *s, int t, float *px, float *py, int32_t *inside) {
     int x0 = (t % s->tiles_x) * TILE, y0 = (t / s->tiles_x) * TILE;
     for (int p = 0; p < TPIX; ++p) {
-        int x = x0 + (p % TILE), y = y0 + (p / TILE);
+        int x = x0 + local_x(p), y = y0 + local_y(p);
         px[p] = (float)x + 0.5f;
         py[p] = (float)y + 0.5f;
         inside[p] = (x < s->width) && (y < s->height);
@@ -133,7 +162,7 @@ static void tile_pixels(const Scene *s, int t, float *px, float *py, int32_t *in
 }
 
 static inline int64_t pixel_index(const Scene *s, int t, int p) {
-    int x = (t % s->tiles_x) * TILE + (p % TILE), y = (t / s->tiles_x) * TILE + (p / TILE);
+    int x = (t % s->tiles_x) * TILE + local_x(p), y = (t / s->tiles_x) * TILE + local_y(p);
     return (int64_t)y * s->width + x;
 }
 
@@ -152,40 +181,43 @@ static void forward_tile(const Scene *s, int t, float *acc, float *out_feat, flo
     }
     memset(acc, 0, sizeof(float) * (size_t)D * TPIX);
     const int start = s->tile_offsets[t], count = s->tile_offsets[t + 1] - start;
-    const int y0 = (t / s->tiles_x) * TILE;
-    int32_t n_active = 0, row_live[TILE];
+    const int x0 = (t % s->tiles_x) * TILE, y0 = (t / s->tiles_x) * TILE;
+    int32_t n_active = 0, live[NHALFROWS];
     for (int p = 0; p < TPIX; ++p) n_active += active[p];
-    count_rows(active, row_live);
+    live_half_rows(active, live);
     for (int k = 0; k < count && n_active > 0; ++k) {
         const Splat g = load_splat(s, s->isect_gauss[start + k]);
-        int p0, p1;
-        if (!splat_rows(&g, y0, row_live, &p0, &p1)) continue;
+        Span sp;
+        if (!splat_span(&g, x0, y0, live, &sp)) continue;
         int32_t n_stopped = 0, any = 0;
+        for (int i = 0; i < sp.n; ++i) {
 #pragma omp simd reduction(+ : n_stopped) reduction(| : any)
-        for (int p = p0; p < p1; ++p) {
-            float dx = g.mx - px[p], dy = g.my - py[p];
-            float sigma = 0.5f * (g.a * dx * dx + g.c * dy * dy) + g.b * dx * dy;
-            float raw = g.o * fast_expf(-sigma);
-            float alpha = raw < ALPHA_MAX ? raw : ALPHA_MAX;
-            int32_t ok = active[p] & (sigma >= 0.0f) & (raw >= ALPHA_MIN); /* == alpha >= ALPHA_MIN */
-            float next_T = T[p] * (1.0f - alpha);
-            int32_t stop = ok & (next_T <= T_STOP);
-            int32_t contrib = ok & !stop;
-            w[p] = contrib ? alpha * T[p] : 0.0f;
-            T[p] = contrib ? next_T : T[p];
-            last[p] = contrib ? k + 1 : last[p];
-            active[p] = active[p] & !stop;
-            n_stopped += stop;
-            any |= contrib;
+            for (int p = sp.q0[i]; p < sp.q1[i]; ++p) {
+                float dx = g.mx - px[p], dy = g.my - py[p];
+                float sigma = 0.5f * (g.a * dx * dx + g.c * dy * dy) + g.b * dx * dy;
+                float raw = g.o * fast_expf(-sigma);
+                float alpha = raw < ALPHA_MAX ? raw : ALPHA_MAX;
+                int32_t ok = active[p] & (sigma >= 0.0f) & (raw >= ALPHA_MIN); /* == alpha >= ALPHA_MIN */
+                float next_T = T[p] * (1.0f - alpha);
+                int32_t stop = ok & (next_T <= T_STOP);
+                int32_t contrib = ok & !stop;
+                w[p] = contrib ? alpha * T[p] : 0.0f;
+                T[p] = contrib ? next_T : T[p];
+                last[p] = contrib ? k + 1 : last[p];
+                active[p] = active[p] & !stop;
+                n_stopped += stop;
+                any |= contrib;
+            }
         }
         n_active -= n_stopped;
-        if (n_stopped) count_rows(active, row_live);
-        if (any) {
-            for (int d = 0; d < D; ++d) {
-                const float fd = g.f[d];
-                float *restrict ad = acc + (size_t)d * TPIX;
+        if (n_stopped) live_half_rows(active, live);
+        if (!any) continue;
+        for (int d = 0; d < D; ++d) {
+            const float fd = g.f[d];
+            float *restrict ad = acc + (size_t)d * TPIX;
+            for (int i = 0; i < sp.n; ++i) {
 #pragma omp simd
-                for (int p = p0; p < p1; ++p) ad[p] += w[p] * fd;
+                for (int p = sp.q0[i]; p < sp.q1[i]; ++p) ad[p] += w[p] * fd;
             }
         }
     }
@@ -236,86 +268,89 @@ typedef struct {
 } PixelTerms;
 
 typedef struct {
-    float px[TPIX], py[TPIX], T[TPIX], T_final[TPIX], g_alpha[TPIX];
+    float px[TPIX], py[TPIX], T[TPIX], ga_tf[TPIX]; /* ga_tf = dL/d(alpha_out) * T_final */
     int32_t last[TPIX];
     float *g_feat; /* [D][TPIX] dL/d(out feature) */
     float *after;  /* [D][TPIX] sum_{j behind} w_j f_j */
 } TileState;
 
-/* Recompute alpha of Gaussian k for every pixel, step T back over it, and fill dL/dalpha. */
-static inline int bwd_pixel_terms(const Scene *s, TileState *st, PixelTerms *pt, const Splat *g, int k, int p0,
-                                  int p1) {
+/* Recompute alpha of Gaussian k on the span, step T back over it and fill dL/dalpha per pixel.
+ * Also reduces the colour-channel gradient into row[ROW_FIXED + d] and adds w f to the "behind" sums.
+ * Returns 0 (touching nothing) when no pixel of the span saw this Gaussian in the forward. */
+static inline int bwd_pixel_terms(const Scene *s, TileState *st, PixelTerms *pt, const Splat *g, int k,
+                                  const Span *sp, float *row) {
     const int D = s->D;
     const float mx = g->mx, my = g->my, ca = g->a, cb = g->b, cc = g->c, o = g->o;
-    const float *restrict px = st->px, *restrict py = st->py, *restrict g_alpha = st->g_alpha;
-    const float *restrict T_final = st->T_final;
+    const float *restrict px = st->px, *restrict py = st->py, *restrict ga_tf = st->ga_tf;
     const int32_t *restrict last = st->last;
     float *restrict T = st->T, *restrict w = pt->w, *restrict t_i = pt->t_i, *restrict ra = pt->ra;
     float *restrict v_alpha = pt->v_alpha, *restrict vis_o = pt->vis_o, *restrict vis = pt->vis;
     float *restrict dxs = pt->dx, *restrict dys = pt->dy;
-    /* pass 1: alpha of every pixel (0 where the pair did not contribute in the forward) */
     int32_t any = 0;
+    for (int i = 0; i < sp->n; ++i) {
 #pragma omp simd reduction(| : any)
-    for (int p = p0; p < p1; ++p) {
-        float dx = mx - px[p], dy = my - py[p];
-        float sigma = 0.5f * (ca * dx * dx + cc * dy * dy) + cb * dx * dy;
-        float e = fast_expf(-sigma);
-        float raw = o * e;
-        float alpha = raw < ALPHA_MAX ? raw : ALPHA_MAX;
-        int32_t ok = (k < last[p]) & (sigma >= 0.0f) & (raw >= ALPHA_MIN); /* == alpha >= ALPHA_MIN */
-        /* masks as 0/1 factors: ternaries here let GCC sink work into branches and stop vectorising */
-        float m_ok = ok ? 1.0f : 0.0f;
-        float m_free = (ok & (raw <= ALPHA_MAX)) ? 1.0f : 0.0f;
-        w[p] = m_ok * alpha;
-        vis_o[p] = m_free * raw;
-        vis[p] = m_free * e;
-        dxs[p] = dx;
-        dys[p] = dy;
-        any |= ok;
+        for (int p = sp->q0[i]; p < sp->q1[i]; ++p) {
+            float dx = mx - px[p], dy = my - py[p];
+            float sigma = 0.5f * (ca * dx * dx + cc * dy * dy) + cb * dx * dy;
+            float e = fast_expf(-sigma);
+            float raw = o * e;
+            float alpha = raw < ALPHA_MAX ? raw : ALPHA_MAX;
+            int32_t ok = (k < last[p]) & (sigma >= 0.0f) & (raw >= ALPHA_MIN); /* == alpha >= ALPHA_MIN */
+            /* masks as 0/1 factors: ternaries here let GCC sink work into branches and stop vectorising */
+            float m_ok = ok ? 1.0f : 0.0f;
+            float m_free = (ok & (raw <= ALPHA_MAX)) ? 1.0f : 0.0f;
+            float a = m_ok * alpha;
+            float r = 1.0f / (1.0f - a);
+            float ti = T[p] * r;
+            T[p] = ti; /* exact no-op where the pair did not contribute (a = 0, r = 1) */
+            w[p] = a * ti;
+            t_i[p] = m_ok * ti;
+            ra[p] = m_ok * r;
+            v_alpha[p] = m_ok * r * ga_tf[p]; /* d(1 - T_final)/dalpha = T_final / (1 - alpha) */
+            vis_o[p] = m_free * raw;
+            vis[p] = m_free * e;
+            dxs[p] = dx;
+            dys[p] = dy;
+            any |= ok;
+        }
     }
-    if (!any) return 0; /* no pixel saw this Gaussian: zero gradient row, T unchanged */
-    /* pass 2: step T back over the Gaussian; alpha > 0 exactly where it contributed */
-#pragma omp simd
-    for (int p = p0; p < p1; ++p) {
-        float alpha = w[p];
-        float r = 1.0f / (1.0f - alpha);
-        float ti = T[p] * r;
-        float v_acc = g_alpha[p] * T_final[p] * r;
-        float m_ok = alpha > 0.0f ? 1.0f : 0.0f;
-        T[p] = ti; /* exact no-op where alpha = 0 (r = 1) */
-        w[p] = alpha * ti;
-        t_i[p] = m_ok * ti;
-        ra[p] = m_ok * r;
-        v_alpha[p] = m_ok * v_acc;
-    }
+    if (!any) return 0;
     for (int d = 0; d < D; ++d) {
         const float fd = g->f[d];
         const float *restrict gf = st->g_feat + (size_t)d * TPIX;
-        const float *restrict af = st->after + (size_t)d * TPIX;
-#pragma omp simd
-        for (int p = p0; p < p1; ++p) v_alpha[p] += (fd * t_i[p] - af[p] * ra[p]) * gf[p];
+        float *restrict af = st->after + (size_t)d * TPIX;
+        float g_f = 0.f;
+        for (int i = 0; i < sp->n; ++i) {
+#pragma omp simd reduction(+ : g_f)
+            for (int p = sp->q0[i]; p < sp->q1[i]; ++p) {
+                v_alpha[p] += (fd * t_i[p] - af[p] * ra[p]) * gf[p];
+                g_f += w[p] * gf[p];
+                af[p] += w[p] * fd;
+            }
+        }
+        row[ROW_FIXED + d] = g_f;
     }
     return 1;
 }
 
-/* Reduce the per-pixel terms into the gradient row of this intersection; update the "behind" sums. */
-static inline void bwd_accumulate_row(const Scene *s, TileState *st, const PixelTerms *pt, const Splat *g, int p0,
-                                      int p1, float *row) {
-    const int D = s->D;
+/* Reduce dL/dalpha through alpha = o exp(-sigma(mean2d, conic)) into row[0..5]. */
+static inline void bwd_accumulate_row(const PixelTerms *pt, const Splat *g, const Span *sp, float *row) {
     const float ca = g->a, cb = g->b, cc = g->c;
     const float *restrict vis_o = pt->vis_o, *restrict vis = pt->vis, *restrict v_alpha = pt->v_alpha;
-    const float *restrict dxs = pt->dx, *restrict dys = pt->dy, *restrict w = pt->w;
+    const float *restrict dxs = pt->dx, *restrict dys = pt->dy;
     float g_a = 0.f, g_b = 0.f, g_c = 0.f, g_mx = 0.f, g_my = 0.f, g_o = 0.f;
+    for (int i = 0; i < sp->n; ++i) {
 #pragma omp simd reduction(+ : g_a, g_b, g_c, g_mx, g_my, g_o)
-    for (int p = p0; p < p1; ++p) {
-        float v_sigma = -vis_o[p] * v_alpha[p];
-        float dx = dxs[p], dy = dys[p];
-        g_o += vis[p] * v_alpha[p];
-        g_a += 0.5f * dx * dx * v_sigma;
-        g_b += dx * dy * v_sigma;
-        g_c += 0.5f * dy * dy * v_sigma;
-        g_mx += (ca * dx + cb * dy) * v_sigma;
-        g_my += (cb * dx + cc * dy) * v_sigma;
+        for (int p = sp->q0[i]; p < sp->q1[i]; ++p) {
+            float v_sigma = -vis_o[p] * v_alpha[p];
+            float dx = dxs[p], dy = dys[p];
+            g_o += vis[p] * v_alpha[p];
+            g_a += 0.5f * dx * dx * v_sigma;
+            g_b += dx * dy * v_sigma;
+            g_c += 0.5f * dy * dy * v_sigma;
+            g_mx += (ca * dx + cb * dy) * v_sigma;
+            g_my += (cb * dx + cc * dy) * v_sigma;
+        }
     }
     row[0] = g_mx;
     row[1] = g_my;
@@ -323,18 +358,6 @@ static inline void bwd_accumulate_row(const Scene *s, TileState *st, const Pixel
     row[3] = g_b;
     row[4] = g_c;
     row[5] = g_o;
-    for (int d = 0; d < D; ++d) {
-        const float fd = g->f[d];
-        const float *restrict gf = st->g_feat + (size_t)d * TPIX;
-        float *restrict af = st->after + (size_t)d * TPIX;
-        float g_f = 0.f;
-#pragma omp simd reduction(+ : g_f)
-        for (int p = p0; p < p1; ++p) {
-            g_f += w[p] * gf[p];
-            af[p] += w[p] * fd;
-        }
-        row[ROW_FIXED + d] = g_f;
-    }
 }
 
 HOT_CLONES
@@ -343,7 +366,7 @@ static void backward_tile(const Scene *s, int t, TileState *st, PixelTerms *pt, 
     const int D = s->D;
     const int row_len = ROW_FIXED + D;
     const int start = s->tile_offsets[t], count = s->tile_offsets[t + 1] - start;
-    const int y0 = (t / s->tiles_x) * TILE;
+    const int x0 = (t % s->tiles_x) * TILE, y0 = (t / s->tiles_x) * TILE;
     if (count == 0) return;
     int32_t inside[TPIX];
     tile_pixels(s, t, st->px, st->py, inside);
@@ -352,15 +375,13 @@ static void backward_tile(const Scene *s, int t, TileState *st, PixelTerms *pt, 
         if (inside[p]) {
             int64_t q = pixel_index(s, t, p);
             st->T[p] = out_T[q];
-            st->T_final[p] = out_T[q];
+            st->ga_tf[p] = grad_alpha[q] * out_T[q];
             st->last[p] = out_last[q];
-            st->g_alpha[p] = grad_alpha[q];
             for (int d = 0; d < D; ++d) st->g_feat[(size_t)d * TPIX + p] = grad_feat[q * D + d];
         } else {
             st->T[p] = 1.0f;
-            st->T_final[p] = 1.0f;
+            st->ga_tf[p] = 0.0f;
             st->last[p] = 0;
-            st->g_alpha[p] = 0.0f;
             for (int d = 0; d < D; ++d) st->g_feat[(size_t)d * TPIX + p] = 0.0f;
         }
         k_max = st->last[p] > k_max ? st->last[p] : k_max;
@@ -368,21 +389,24 @@ static void backward_tile(const Scene *s, int t, TileState *st, PixelTerms *pt, 
     memset(st->after, 0, sizeof(float) * (size_t)D * TPIX);
     /* rows past the last contributor of every pixel get zero gradient */
     memset(g_rows + (int64_t)(start + k_max) * row_len, 0, sizeof(float) * (size_t)(count - k_max) * row_len);
-    int32_t row_last[TILE], row_live[TILE];
-    for (int r = 0; r < TILE; ++r) {
-        row_last[r] = 0;
-        for (int c = 0; c < TILE; ++c) row_last[r] = st->last[r * TILE + c] > row_last[r] ? st->last[r * TILE + c] : row_last[r];
+    int32_t hr_last[NHALFROWS], live[NHALFROWS];
+    for (int hr = 0; hr < NHALFROWS; ++hr) {
+        hr_last[hr] = 0;
+        for (int c = 0; c < HALF; ++c) {
+            int32_t l = st->last[hr * HALF + c];
+            hr_last[hr] = l > hr_last[hr] ? l : hr_last[hr];
+        }
     }
     for (int k = k_max - 1; k >= 0; --k) {
-        for (int r = 0; r < TILE; ++r) row_live[r] = k < row_last[r]; /* rows whose pixels all ended before k */
+        for (int hr = 0; hr < NHALFROWS; ++hr) live[hr] = k < hr_last[hr]; /* half-rows all ended before k */
         const Splat g = load_splat(s, s->isect_gauss[start + k]);
         float *row = g_rows + (int64_t)(start + k) * row_len;
-        int p0, p1;
-        if (!splat_rows(&g, y0, row_live, &p0, &p1) || !bwd_pixel_terms(s, st, pt, &g, k, p0, p1)) {
+        Span sp;
+        if (!splat_span(&g, x0, y0, live, &sp) || !bwd_pixel_terms(s, st, pt, &g, k, &sp, row)) {
             memset(row, 0, sizeof(float) * (size_t)row_len);
             continue;
         }
-        bwd_accumulate_row(s, st, pt, &g, p0, p1, row);
+        bwd_accumulate_row(pt, &g, &sp, row);
     }
 }
 

@@ -1,0 +1,124 @@
+"""FisherRF cost: Hessian diagonal per candidate view, and scoring 10 candidates with 8 training views.
+
+    python -m bench.fisher [--quick] [--threads 2]
+
+Methods, measured in the same run on bench.raster's scenes (float32):
+  gram           the compiled kernel's Gram mode (recorded as absent until the kernel has one)
+  exact-torch    the same exact diagonal from nbs_edge.fisher.gram.gram_torch (pure torch)
+  hutchinson-S   S Rademacher probes per output through rasterize(backend="auto") (the C kernel)
+Scoring: H_train of 8 views accumulated first (not timed), then FisherStrategy.select over 10
+candidate views (fisher-combined, exact method: gram if built, else exact-torch) is timed.
+Writes bench/results/fisher.json:
+  {"per_view": [{"method", "gaussians", "width", "height", "ms_per_view"}...], "score_10_candidates_s": median,
+   "score_method": ..., "absent": [...]}
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import torch
+from rich.console import Console
+from rich.table import Table
+
+from bench.common import RESULTS_DIR, median, set_threads, time_runs
+from bench.raster import make_scene
+from nbs_edge.fisher.hessian import compute_hessian, gram_available
+from nbs_edge.fisher.params import GEOMETRY_WIDTH, GaussianParams
+from nbs_edge.fisher.scoring import HTrain, ScoreWeights
+from nbs_edge.fisher.selection import FisherStrategy, SelectionContext
+from nbs_edge.geometry import inverse, look_at
+from nbs_edge.splat.types import RasterCamera
+
+CASES = [(10_000, 128, 128), (20_000, 160, 120)]
+QUICK_CASES = [(2_000, 64, 64)]
+
+
+def orbit(camera: RasterCamera, n: int, seed: int, centre_z: float = 3.0, max_deg: float = 15.0) -> list[RasterCamera]:
+    """n cameras on a sphere through the bench camera, looking at the scene centre (0, 0, centre_z)."""
+    g = torch.Generator().manual_seed(seed)
+    cams = []
+    for _ in range(n):
+        yaw, pitch = (torch.rand(2, generator=g) * 2 - 1) * math.radians(max_deg)
+        eye = (centre_z * math.sin(yaw), centre_z * math.sin(pitch), centre_z * (1 - math.cos(yaw) * math.cos(pitch)))
+        T = look_at(eye, (0.0, 0.0, centre_z), up=(0.0, -1.0, 0.0))
+        cams.append(RasterCamera(viewmat=torch.tensor(inverse(T), dtype=torch.float32), K=camera.K,
+                                 width=camera.width, height=camera.height))
+    return cams
+
+
+def exact_method() -> str:
+    return "gram" if gram_available() else "exact"
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="one small scene, few runs (under a minute)")
+    ap.add_argument("--threads", type=int, default=None)
+    args = ap.parse_args(argv)
+    threads = set_threads(args.threads)
+    console = Console()
+    cases = QUICK_CASES if args.quick else CASES
+    runs = 2 if args.quick else 3
+    methods = [("gram", "gram", 0), ("exact-torch", "exact", 0), ("hutchinson-8", "hutchinson", 8),
+               ("hutchinson-32", "hutchinson", 32)]
+    absent = [] if gram_available() else ["gram"]
+    rows: list[dict] = []
+    table = Table(title=f"FisherRF Hessian per view, {threads} threads (median ms)")
+    for col in ("method", "gaussians", "image", "ms/view", "vs hutchinson-8"):
+        table.add_column(col, justify="right")
+    for n, w, h in cases:
+        (means, quats, scales, opac, colors), cam = make_scene(n, w, h)
+        params = GaussianParams(means, quats, scales, opac, colors)
+        case_rows = []
+        for label, method, probes in methods:
+            if label in absent:
+                case_rows.append({"method": label, "gaussians": n, "width": w, "height": h, "ms_per_view": None,
+                                  "absent": True})
+                continue
+            console.print(f"[dim]{label}: {n} Gaussians, {w}x{h} ...[/dim]")
+            gen = torch.Generator().manual_seed(0)
+            times = time_runs(lambda m=method, s=probes, p=params, c=cam, g=gen: compute_hessian(
+                p, c, m, probes=s, generator=g), runs=runs, warmup=1)
+            case_rows.append({"method": label, "gaussians": n, "width": w, "height": h,
+                              "ms_per_view": round(median(times), 1), "runs": len(times)})
+        base = next(r["ms_per_view"] for r in case_rows if r["method"] == "hutchinson-8")
+        for r in case_rows:
+            ms = r["ms_per_view"]
+            table.add_row(r["method"], str(n), f"{w}x{h}", "absent" if ms is None else f"{ms:.1f}",
+                          "" if ms is None else f"{ms / base:.2f}x")
+        rows += case_rows
+    console.print(table)
+
+    n, w, h = cases[0]
+    (means, quats, scales, opac, colors), cam = make_scene(n, w, h)
+    params = GaussianParams(means, quats, scales, opac, colors)
+    strategy = FisherStrategy(ScoreWeights.preset("combined"), method=exact_method(), name="fisher-combined")
+    h_train = HTrain(n, GEOMETRY_WIDTH + 3)
+    console.print(f"[dim]accumulating H_train over 8 views ({strategy.method}) ...[/dim]")
+    for view in orbit(cam, 8, seed=1):
+        h_train.add(strategy.hessian(params, view))
+    candidates = orbit(cam, 10, seed=2)
+    ctx = SelectionContext(params=params, h_train=h_train)
+    score_s = [t / 1e3 for t in time_runs(lambda: strategy.select(candidates, ctx), runs=1 if args.quick else 2,
+                                          warmup=0)]
+    result = {"per_view": rows, "score_10_candidates_s": round(median(score_s), 3), "score_method": strategy.method,
+              "score_gaussians": n, "score_width": w, "score_height": h, "threads": threads, "absent": absent,
+              "quick": args.quick}
+    console.print(f"score 10 candidates ({strategy.method}, {n} Gaussians, {w}x{h}, H_train of 8 views): "
+                  f"{result['score_10_candidates_s']:.2f} s")
+    if absent:
+        console.print(f"[yellow]absent: {', '.join(absent)} (the compiled kernel has no Gram mode yet)[/yellow]")
+    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
+    path = RESULTS_DIR / "fisher.json"
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=2) + "\n")
+    tmp.replace(path)
+    console.print(f"wrote {path}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
