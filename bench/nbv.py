@@ -56,6 +56,7 @@ def run_method(trial: Trial, method: str, seed: int) -> dict:
     taken: set[int] = set()
     picks: list[int] = []
     selection_s: list[float] = []
+    offers: list[dict] = []
     t0 = time.perf_counter()
     for k, at_step in enumerate(sizes.selection_steps()):
         trainer.train(at_step - trainer.step_count)
@@ -67,6 +68,7 @@ def run_method(trial: Trial, method: str, seed: int) -> dict:
         if outcome.selection.best is None:
             raise RuntimeError(f"{method}: no candidate could be scored at round {k}: {outcome.selection.errors}")
         best = offer[outcome.selection.best]
+        offers.append({"offer": offer, "scores": [None if math.isnan(x) else x for x in outcome.selection.scores]})
         trainer.add_view(trial.pool[best])
         taken.add(best)
         picks.append(best)
@@ -75,7 +77,7 @@ def run_method(trial: Trial, method: str, seed: int) -> dict:
     train_s = time.perf_counter() - t0
     m = evaluate(trainer.snapshot(), trial.heldout, None, None, trainer.backend)
     return {"scene": trial.scene, "method": method, "seed": seed, **{k: float(m[k]) for k in METRICS},
-            "picks": picks, "selection_s": selection_s, "views": len(trainer.views),
+            "picks": picks, "selection_s": selection_s, "offers": offers, "views": len(trainer.views),
             "gaussians": trainer.model.num_gaussians, "seconds": train_s}
 
 
@@ -233,6 +235,8 @@ def main() -> None:
     ap.add_argument("--methods", nargs="+", default=METHODS, choices=METHODS)
     ap.add_argument("--seeds", type=int, nargs="+", default=None)
     ap.add_argument("--steps", type=int, default=None, help="total steps (select_every scales along)")
+    ap.add_argument("--views-to-add", type=int, default=None,
+                    help="views added (select_every becomes steps // (views + 1))")
     ap.add_argument("--hessian", default="auto", choices=["auto", "exact", "gram", "hutchinson"])
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--jobs", type=int, default=1,
@@ -244,6 +248,9 @@ def main() -> None:
     if args.steps:
         every = max(1, args.steps * sizes.select_every // sizes.steps)
         sizes = Sizes(**{**sizes.__dict__, "steps": args.steps, "select_every": every})
+    if args.views_to_add:
+        sizes = Sizes(**{**sizes.__dict__, "views_to_add": args.views_to_add,
+                         "select_every": sizes.steps // (args.views_to_add + 1)})
     seeds = args.seeds if args.seeds is not None else ([0] if args.quick else [0, 1, 2])
     name = args.name or ("nbv_quick" if args.quick else "nbv")
     console = Console()

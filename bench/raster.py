@@ -6,7 +6,8 @@ Scenes: N Gaussians spread through a box in front of the camera, sizes chosen so
 covered by about 30 Gaussians (before the transmittance early stop), random rotations/opacities/colours.
 Writes bench/results/raster.json (a list of {backend, gaussians, width, height, fwd_bwd_ms, runs, peak_rss_mb}
 plus cpu_ms: process CPU time per iteration, threads, and the 1-minute load average while measuring; when other
-processes load the machine, wall times (and 2-thread runs especially) degrade much more than cpu_ms).
+processes load the machine, wall times degrade much more than cpu_ms). Each case runs in its own interpreter
+with OMP_WAIT_POLICY=PASSIVE unless set (idle OpenMP threads sleep rather than spin).
 """
 
 from __future__ import annotations
@@ -81,6 +82,9 @@ def run_case_subprocess(n: int, width: int, height: int, backend: str, runs: int
            str(max_seconds), "--threads", str(threads)]
     root = Path(__file__).resolve().parent.parent
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")])))
+    # Idle OpenMP threads (torch's and the kernel's, one libgomp) sleep instead of spinning: on a shared,
+    # loaded machine spinning made 2-thread runs ~20x slower (measured 750 ms vs 36 ms per iteration).
+    env.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=root, env=env, check=False)
     if proc.returncode != 0:
         raise RuntimeError(f"bench.raster worker failed ({' '.join(cmd)}):\n{proc.stderr[-2000:]}")
@@ -100,7 +104,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         return []
     runs = {"kernel": 5 if args.quick else 30, "reference": 1 if args.quick else 7}
     budget = {"kernel": 3.0 if args.quick else 20.0, "reference": 4.0 if args.quick else 60.0}
-    console = Console()
+    console = Console(width=max(120, Console().width))
     rows: list[dict] = []
     table = Table(title=f"rasterize fwd+bwd, {threads} threads (median ms)")
     for col in ("gaussians", "image", "kernel ms", "reference ms", "ratio", "kernel CPU ms", "ref CPU ms",

@@ -65,6 +65,30 @@ class TimedSupervisor(Supervisor):
         self.step_times: list[tuple[float, int, int]] = []  # (perf_counter at step end, step, gaussians)
         self.decisions: list[float] = []  # perf_counter when each selection returned
         self.initial_state: dict | None = None
+        self.stage_s: dict[str, list[float]] = {"h_train": [], "move": [], "capture": [], "priors": []}
+
+    def _timed(self, stage: str, fn: Any) -> Any:
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.stage_s[stage].append(time.perf_counter() - t0)
+        return wrapper
+
+    async def _move(self, cand: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return await super()._move(cand)
+        finally:
+            self.stage_s["move"].append(time.perf_counter() - t0)
+
+    async def _capture(self, after_ns: int) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return await super()._capture(after_ns)
+        finally:
+            self.stage_s["capture"].append(time.perf_counter() - t0)
 
     def _on_step(self, step: int, result: Any) -> None:
         self.step_times.append((time.perf_counter(), step, int(result.num_gaussians)))
@@ -86,6 +110,10 @@ class TimedSupervisor(Supervisor):
             return out
 
         self.selector.select = timed_select  # type: ignore[method-assign]
+        # H_train (re)built inside Selector.select, before the budgeted strategy.select
+        self.selector._h_train_for = self._timed("h_train", self.selector._h_train_for)  # type: ignore[method-assign]
+        assert self.pipeline is not None
+        self.pipeline.process = self._timed("priors", self.pipeline.process)  # type: ignore[method-assign]
         await super()._train_and_acquire()
 
 
@@ -268,7 +296,7 @@ def run(cfg: NbsConfig, console: Console, attribution_steps: int = 0, selection_
         "steps_per_s_during_acquisition": rate_in, "steps_per_s_outside_acquisition": rate_out,
         "steps_in_acquisition": n_in, "steps_outside_acquisition": n_out,
         "acquisition_windows_s": [t1 - t0 for t0, t1, _, _ in sup.stats.acquisition_windows],
-        "selection_s": sup.stats.selection_s,
+        "selection_s": sup.stats.selection_s, "stage_s": sup.stage_s,
         "decision_to_trained_s": [x["decision_to_trained_s"] for x in lat],
         "decision_to_trained_median_s": statistics.median([x["decision_to_trained_s"] for x in lat]) if lat else None,
         "latency": lat, "view_steps": sup.stats.view_steps, "steps": cfg.train.steps,

@@ -72,6 +72,7 @@ def project_gaussians(means: Tensor, quats: Tensor, scales: Tensor, viewmat: Ten
     rot_cam = (R @ rq.permute(1, 0, 2).reshape(3, 3 * N)).reshape(3, N, 3).permute(1, 0, 2)  # R @ rq[n]
     A = rot_cam * scales[:, None, :]  # [N, 3, 3] axes scaled
     rz2 = rz * rz
+    # per-row form (J has two zeros); measured faster than broadcasting over a [N, 2, 3] tensor
     M0 = (fx * rz)[:, None] * A[:, 0] - (fx * tx * rz2)[:, None] * A[:, 2]  # [N, 3]
     M1 = (fy * rz)[:, None] * A[:, 1] - (fy * ty * rz2)[:, None] * A[:, 2]
     a = (M0 * M0).sum(-1) + eps2d
