@@ -1,6 +1,7 @@
 """The paper's offline FisherRF table: which next-best-view strategy gives the best held-out views.
 
-    python -m bench.nbv [--quick] [--scenes bunny table] [--seeds 0 1 2] [--steps S] [--methods ...]
+    python -m bench.nbv [--quick] [--scenes bunny table] [--seeds 0 1 2] [--steps S] [--views-to-add N]
+                        [--methods ...] [--jobs 2] [--hessian auto|exact|gram|hutchinson]
 
 Per scene and seed (bench/nbv_setup.py): a posed sim capture (poses on the paper's sphere that the
 Gen3 reaches, sim RGB-D sensor noise, sim mono-depth and mask priors) is split into 6 random
@@ -11,6 +12,13 @@ offer (the first 10 untaken pool views of a permutation fixed by seed and round)
 supervisor's Selector; the view is added to the trainer (no reset). Offline: no camera
 optimisation, no reported-pose noise. Held-out PSNR / SSIM / D-ABS at the end; mean and std over seeds.
 Writes bench/results/nbv.{json,md,png} (``nbv_quick.*`` with --quick).
+
+Sizing (the full run: 2 scenes x 5 methods x 3 seeds = 30 trainings in ~11 min on the shared
+2-core box, 2 worker processes of 1 torch thread): 64x48 px, 600 steps, a view added every 120
+steps (4 views: 6 -> 10), 10 candidates per selection from a pool of 34 captured views, 10
+held-out views, at most 3000 Gaussians (the exact Hessians of every candidate and of every
+training view dominate the cost: ~0.3-0.5 s each here at this size). ``--quick``: 48x36 px, 120 steps,
+2 views added, 1 seed (~1 min).
 """
 
 from __future__ import annotations
@@ -239,7 +247,7 @@ def main() -> None:
                     help="views added (select_every becomes steps // (views + 1))")
     ap.add_argument("--hessian", default="auto", choices=["auto", "exact", "gram", "hutchinson"])
     ap.add_argument("--threads", type=int, default=None)
-    ap.add_argument("--jobs", type=int, default=1,
+    ap.add_argument("--jobs", type=int, default=2,
                     help="worker processes (1 torch thread each when > 1; faster than 2 threads on a busy 2-core box)")
     ap.add_argument("--name", default=None, help="results file stem (default nbv / nbv_quick)")
     args = ap.parse_args()

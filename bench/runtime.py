@@ -325,6 +325,7 @@ def main() -> None:
     ap.add_argument("--attribution", type=int, default=0, metavar="STEPS",
                     help="also time STEPS steps x 3 of the final model: bare, in the training thread, "
                          "+ camera twin streaming, + arm twin (where the overhead comes from)")
+    ap.add_argument("--torch-threads", type=int, default=None, help="override splat.torch_threads (runtime and bare)")
     ap.add_argument("--camera-fps", type=float, default=None, help="override camera.fps (the twin's stream rate)")
     ap.add_argument("--selection-nice", type=int, default=None, metavar="N",
                     help="experiment: run the selection in a thread with nice N (not what the supervisor does)")
@@ -337,6 +338,8 @@ def main() -> None:
         cfg = parse_config(data)
     else:
         cfg = build_config(args.config, True, None, None, args.steps)
+    if args.torch_threads is not None:
+        cfg.splat.torch_threads = args.torch_threads
     if args.camera_fps is not None:
         cfg.camera.fps = args.camera_fps
     result = run(cfg, console, args.attribution, args.selection_nice)

@@ -3,7 +3,9 @@
 The shared library is a plain C extension built by the package build (build_ext_config.py); it is
 loaded with ctypes and called on tensor ``data_ptr()``s, so it never links against libtorch.
 The backward writes one gradient row per (tile, Gaussian) intersection; rows are reduced here with
-``index_add_`` (no races between tiles).
+``index_add_`` (no races between tiles). ``gram_kernel`` is the FisherRF Gram mode (same contract as
+``nbs_edge.fisher.gram.gram_torch``): one forward plus one back-to-front sweep writing per-intersection
+rows of the per-Gaussian Gram matrices' upper triangles, reduced the same way.
 """
 
 from __future__ import annotations
@@ -12,11 +14,16 @@ import ctypes
 import importlib.machinery
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
 
+from nbs_edge.errors import DataError
 from nbs_edge.splat.binning import TileBins
+
+if TYPE_CHECKING:
+    from nbs_edge.fisher.gram import GramStats
 
 LIB_STEM = "_raster_kernel"
 ROW_FIXED = 6  # gradient row per intersection: mean2d (2), conic (3), opacity (1), then features (D)
@@ -28,6 +35,9 @@ _i, _p = ctypes.c_int, ctypes.c_void_p
 _COMMON = [_i, _i, _i, _i, _p, _p, _p, _p, _p, _p, _i]
 _FORWARD_ARGS = _COMMON + [_p, _p, _p, _i]
 _BACKWARD_ARGS = _COMMON + [_p, _p, _p, _p, _p, _i]
+_GRAM_ARGS = _COMMON + [_p, _i, _p, _i]
+GRAM_ROW = 49  # Gram row per intersection: upper triangles of the rgb 6x6 (21) and depth 7x7 (28) Grams
+GRAM_VARIANTS = ("per_channel", "channel_sum")
 
 
 def library_path() -> Path | None:
@@ -55,6 +65,9 @@ def _load() -> ctypes.CDLL | None:
         lib.nbs_raster_backward.argtypes = _BACKWARD_ARGS
         lib.nbs_raster_forward.restype = ctypes.c_int
         lib.nbs_raster_backward.restype = ctypes.c_int
+        if hasattr(lib, "nbs_raster_gram"):  # a library built before the Gram mode still renders
+            lib.nbs_raster_gram.argtypes = _GRAM_ARGS
+            lib.nbs_raster_gram.restype = ctypes.c_int
         lib.nbs_raster_openmp_threads.restype = ctypes.c_int
     except (OSError, AttributeError) as exc:
         _error = f"{path}: {exc}"
@@ -144,3 +157,68 @@ def composite_kernel(means2d: Tensor, conics: Tensor, opacities: Tensor, feature
                      bins: TileBins) -> tuple[Tensor, Tensor]:
     """Same contract as reference.composite_reference: -> (out [H,W,D], alpha [H,W]) in float32 maths."""
     return _CompositeFunction.apply(means2d, conics, opacities, features, bins)
+
+
+def _symmetric_index(n: int) -> Tensor:
+    """[n * n] position in the row-major upper triangle of each (i, j) entry of a symmetric n x n matrix."""
+    tri = torch.full((n, n), -1, dtype=torch.long)
+    rows, cols = torch.triu_indices(n, n)
+    tri[rows, cols] = torch.arange(rows.numel())
+    return torch.maximum(tri, tri.T).reshape(-1)
+
+
+_SYM6, _SYM7 = _symmetric_index(6), 21 + _symmetric_index(7)  # columns of a Gram row
+
+
+def _check_gram_inputs(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tensor, depths: Tensor,
+                       background: Tensor | None, variant: str) -> None:
+    if variant not in GRAM_VARIANTS:
+        raise DataError(f"gram: variant must be one of {GRAM_VARIANTS}, got {variant!r}")
+    if colors.dim() != 2 or colors.shape[1] < 1:
+        raise DataError(f"gram_kernel: colors must be [N, C>=1], got {tuple(colors.shape)}")
+    N, C = colors.shape
+    for name, t, shape in (("means2d", means2d, (N, 2)), ("conics", conics, (N, 3)),
+                           ("opacities", opacities, (N,)), ("depths", depths, (N,))):
+        if tuple(t.shape) != shape:
+            raise DataError(f"gram_kernel: {name} must be {list(shape)} for N={N}, got {tuple(t.shape)}")
+    for name, t in (("means2d", means2d), ("conics", conics), ("opacities", opacities), ("colors", colors),
+                    ("depths", depths), ("background", background)):
+        if t is not None and t.device.type != "cpu":
+            raise DataError(f"gram_kernel: {name} is on {t.device}; the compiled kernel runs on the CPU")
+    if background is not None and tuple(background.shape) != (C,):
+        raise DataError(f"gram_kernel: background must be [{C}] (one value per colour channel), got "
+                        f"{tuple(background.shape)}")
+
+
+def gram_kernel(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tensor, depths: Tensor,
+                bins: TileBins, background: Tensor | None = None, variant: str = "per_channel") -> GramStats:
+    """Same contract as ``nbs_edge.fisher.gram.gram_torch`` (float32 maths, no autograd):
+    means2d [N,2], conics [N,3], opacities [N], colors [N,C], depths [N] -> GramStats(rgb [N,6,6],
+    depth [N,7,7], w2 [N]) in the dtype of ``colors``."""
+    from nbs_edge.fisher.gram import GramStats
+
+    _check_gram_inputs(means2d, conics, opacities, colors, depths, background, variant)
+    lib = _load()
+    if lib is None:
+        raise RuntimeError(f"compiled raster kernel unavailable: {_error}")
+    if not hasattr(lib, "nbs_raster_gram"):
+        raise RuntimeError(f"{library_path()} has no Gram mode (built from an older raster.c); rebuild with "
+                           "`pip install -e .`")
+    N, C = colors.shape
+    dtype = colors.dtype
+    with torch.no_grad():
+        features = torch.cat([colors.detach().float(), depths.detach().float()[:, None]], dim=1).contiguous()
+        bg = (torch.zeros(C) if background is None else background.detach().float()).contiguous()
+        inputs = (bins.tile_offsets.contiguous(), bins.isect_gauss.contiguous(),
+                  means2d.detach().float().contiguous(), conics.detach().float().contiguous(),
+                  opacities.detach().float().contiguous(), features)
+        rows = torch.empty(bins.num_intersections, GRAM_ROW, dtype=torch.float32)
+        rc = lib.nbs_raster_gram(*_common_args(bins, inputs, C + 1), _ptr(bg), int(variant == "channel_sum"),
+                                 _ptr(rows), kernel_threads())
+        if rc != 0:
+            raise MemoryError(f"raster kernel Gram mode failed (code {rc})")
+        # a Gaussian has rows in a few tiles only: float32 sums lose nothing measurable (tests: 1e-5)
+        tri = torch.zeros(N, GRAM_ROW, dtype=torch.float32).index_add_(0, bins.isect_gauss.long(), rows).to(dtype)
+        rgb = tri.index_select(1, _SYM6).reshape(N, 6, 6)
+        depth = tri.index_select(1, _SYM7).reshape(N, 7, 7)
+        return GramStats(rgb=rgb, depth=depth, w2=tri[:, GRAM_ROW - 1].clone())

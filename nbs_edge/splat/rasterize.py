@@ -87,7 +87,7 @@ def resolve_backend(backend: str, means: Tensor) -> str:
         if gsplat_available():
             return "gsplat"
         if backend == "gsplat":
-            raise MissingExtraError("rasterize: backend 'gsplat' needs the [gpu] extra (pip install nbs-edge[gpu])")
+            raise MissingExtraError("rasterize: backend 'gsplat'", "gsplat", "gpu")
     if backend == "reference":
         return "reference"
     if means.is_cuda:  # no gsplat: the pure-torch reference also runs on the GPU

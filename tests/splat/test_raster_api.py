@@ -142,3 +142,22 @@ def test_missing_kernel_falls_back_with_one_warning(scene, monkeypatch):
     assert torch.equal(out.color, reference.color) and torch.equal(again.color, reference.color)
     with pytest.raises(ConfigError, match="kernel"):
         rasterize(*params, cam, backend="kernel")
+
+
+def test_gsplat_backend_without_gsplat_names_the_extra():
+    import importlib.util
+
+    import pytest
+    import torch
+
+    from nbs_edge.errors import MissingExtraError
+    from nbs_edge.splat.rasterize import rasterize
+    from nbs_edge.splat.types import RasterCamera
+
+    if importlib.util.find_spec("gsplat") is not None:
+        pytest.skip("gsplat is installed here")
+    cam = RasterCamera(torch.eye(4), torch.tensor([[10.0, 0, 4], [0, 10.0, 4], [0, 0, 1]]), 8, 8)
+    n = 2
+    with pytest.raises(MissingExtraError, match=r"nbs-edge\[gpu\]"):
+        rasterize(torch.zeros(n, 3) + torch.tensor([0, 0, 2.0]), torch.tensor([[1.0, 0, 0, 0]] * n),
+                  torch.full((n, 3), 0.1), torch.full((n,), 0.5), torch.ones(n, 3), cam, backend="gsplat")
