@@ -8,7 +8,8 @@ Methods (``compute_hessian(method=...)``), all returning ``ViewHessian``:
 - ``bruteforce``: the full Jacobian through the reference rasterizer (torch.func), tiny scenes only;
   the test oracle.
 - ``exact``: ``gram.gram_torch`` (closed-form per-pixel derivatives in the reference tiling) followed by
-  the per-Gaussian projection Jacobian ds/dtheta: H = diag(J^T G J). Exact, pure torch.
+  the per-Gaussian projection Jacobian ds/dtheta in closed form (``fisher.jacobian``; the batched
+  autograd ``projection_jacobian`` is kept as its test reference): H = diag(J^T G J). Exact, pure torch.
 - ``gram``: the same with the compiled kernel's Gram mode (``nbs_edge.splat.kernel.gram_kernel``, same
   signature as ``gram_torch``); ``GramUnavailableError`` until it is built.
 - ``hutchinson``: E[(J^T eps)^2] = diag(J^T J) over S Rademacher probes through any differentiable
@@ -25,9 +26,10 @@ from torch import Tensor
 
 from nbs_edge.errors import DataError, NbsEdgeError
 from nbs_edge.fisher.gram import VARIANTS, GramStats, gram_torch
+from nbs_edge.fisher.jacobian import analytic_projection_jacobian, projection_jacobian_cm
 from nbs_edge.fisher.params import GEOMETRY_WIDTH, GaussianParams, layout
 from nbs_edge.splat.binning import bin_gaussians
-from nbs_edge.splat.project import project_gaussians
+from nbs_edge.splat.project import Projection, project_gaussians
 from nbs_edge.splat.types import RasterCamera
 
 METHODS = ("exact", "gram", "hutchinson", "bruteforce")
@@ -97,14 +99,25 @@ def gram_available() -> bool:
 # --------------------------------------------------------------------------- exact (Gram + projection)
 
 
-def _screen_params(means: Tensor, quats: Tensor, scales: Tensor, camera: RasterCamera):
+def _screen_params(means: Tensor, quats: Tensor, scales: Tensor, camera: RasterCamera) -> Projection:
     proj = project_gaussians(means, quats, scales, camera.viewmat.detach(), camera.K, camera.width,
                              camera.height, camera.near, camera.far)
     return proj
 
 
-def projection_jacobian(params: GaussianParams, camera: RasterCamera) -> tuple[Tensor, object]:
+def analytic_jacobian(params: GaussianParams, camera: RasterCamera) -> tuple[Tensor, Projection]:
+    """Closed-form J [N, 7, 11] (``fisher.jacobian``) and the projection, as ``projection_jacobian``."""
+    with torch.no_grad():
+        proj = _screen_params(params.means, params.quats, params.scales, camera)
+        J = analytic_projection_jacobian(params.means, params.quats, params.scales, camera.viewmat, camera.K,
+                                         camera.width, camera.height, camera.near, camera.far)
+    return J, proj
+
+
+def projection_jacobian(params: GaussianParams, camera: RasterCamera) -> tuple[Tensor, Projection]:
     """J [N, 7, 11] = d(mean2d x, y, conic a, b, c, opacity, z) / d(means, scales, unit quats, opacity).
+
+    Batched autograd; the reference for ``analytic_jacobian`` (which ``exact_hessian`` uses).
 
     Each Gaussian's screen parameters depend on its own parameters only, so one backward pass per
     screen parameter (of the sum over Gaussians) gives a whole row of every per-Gaussian Jacobian.
@@ -127,6 +140,32 @@ def projection_jacobian(params: GaussianParams, camera: RasterCamera) -> tuple[T
     return J.detach(), proj
 
 
+def _quad(G: Tensor, J: Tensor) -> Tensor:
+    """sum_ab J[a, t] G[a, b] J[b, t] per Gaussian: G [r, r, N] symmetric, J [r, c, N] -> [c, N]."""
+    out = G[0, 0] * J[0] * J[0]
+    for a in range(1, G.shape[0]):
+        row = G[a, a] * J[a]
+        for b in range(a):
+            row = row + 2 * G[a, b] * J[b]
+        out = out + row * J[a]
+    return out
+
+
+def _diag_jtgj(G: Tensor, J: Tensor) -> Tensor:
+    """diag(J^T G J) [N, 11]: G [N, r, r] (r = 6 or 7), J component-major [7, 11, N] (``projection_jacobian_cm``).
+
+    Uses the Jacobian's sparsity: scales and quats reach the conic rows 2:5 only, opacity row 5
+    only, means every row but 5. Component-major keeps every elementwise operand contiguous.
+    """
+    r = G.shape[1]
+    Gc = G.permute(1, 2, 0).contiguous()  # [r, r, N]
+    out = J.new_empty(GEOMETRY_WIDTH, J.shape[2])
+    out[0:3] = _quad(Gc, J[:r, 0:3])
+    out[3:10] = _quad(Gc[2:5, 2:5], J[2:5, 3:10])
+    out[10] = Gc[5, 5] * J[5, 10] ** 2
+    return out.T
+
+
 def exact_hessian(params: GaussianParams, camera: RasterCamera, variant: str = "per_channel",
                   background: Tensor | None = None, gram_fn: GramFn = gram_torch, name: str = "exact") -> ViewHessian:
     """Exact diagonals from s-space Grams and the projection Jacobian: H = diag(J^T G J)."""
@@ -135,19 +174,19 @@ def exact_hessian(params: GaussianParams, camera: RasterCamera, variant: str = "
     zeros = params.means.new_zeros(N, P)
     if N == 0:
         return ViewHessian(zeros, zeros.clone(), name)
-    J, proj = projection_jacobian(params, camera)
     with torch.no_grad():
+        proj = _screen_params(params.means, params.quats, params.scales, camera)
+        J = projection_jacobian_cm(params.means, params.quats, params.scales, camera.viewmat, camera.K,
+                                   camera.width, camera.height, camera.near, camera.far)
         bins = bin_gaussians(proj.means2d, proj.radii, proj.depths, camera.width, camera.height)
         stats = gram_fn(proj.means2d.detach(), proj.conics.detach(), params.opacities, params.colors,
                         proj.depths.detach(), bins, background, variant)
     J = J.to(stats.rgb.dtype)
     H_rgb = zeros.to(stats.rgb.dtype).clone()
     H_depth = H_rgb.clone()
-    G_rgb = stats.rgb.new_zeros(N, 7, 7)
-    G_rgb[:, :6, :6] = stats.rgb
-    H_rgb[:, :GEOMETRY_WIDTH] = torch.einsum("nat,nab,nbt->nt", J, G_rgb, J)
+    H_rgb[:, :GEOMETRY_WIDTH] = _diag_jtgj(stats.rgb, J)
     H_rgb[:, GEOMETRY_WIDTH:] = stats.w2[:, None]
-    H_depth[:, :GEOMETRY_WIDTH] = torch.einsum("nat,nab,nbt->nt", J, stats.depth, J)
+    H_depth[:, :GEOMETRY_WIDTH] = _diag_jtgj(stats.depth, J)
     # rounding can leave -1e-20 where an exact zero belongs; a diagonal of J^T G J (G PSD) is >= 0
     return ViewHessian(H_rgb.clamp_min(0.0).to(params.means.dtype), H_depth.clamp_min(0.0).to(params.means.dtype),
                        name)
