@@ -1,21 +1,32 @@
 """Training throughput: steps/s of the full NBS step (render + every loss + backward + Adam + densify).
 
-    python -m bench.train [--quick] [--threads 2] [--no-reference]
+    python -m bench.train [--quick] [--threads 2] [--torch-threads 1] [--no-reference]
 
 Scene: N random Gaussians filling a ball of radius 0.5 m (about 30 Gaussians over an average object
 pixel), seen by 8 cameras on an orbit at 1 m, 128x128; targets (image, depth, mono depth, object
 mask) are renders of that scene. The trained model starts from the scene with jittered means and
 grey colours. One view per step, full loss set (0.8 L1 + 0.2 (1 - SSIM), Pearson depth, depth TV,
 scale regulariser every 10 steps, normal loss, flattening, mask BCE, camera corrections), SH degree
-+1 every 10 steps up to 3 (most timed steps run at degree 3), densification on (refinement every
-25 steps, capped at 1.1 N). Writes bench/results/train.json: a list of {backend, gaussians, width,
++1 every 10 steps up to 3, densification on (refinement every 25 steps, capped at 1.1 N, so the
+timed model holds N..1.1 N Gaussians; the mean is reported). Warm-up: the first 30 steps (SH ramp,
+first Adam steps, first densification) are not timed, so every timed step runs at SH degree 3.
+Writes bench/results/train.json: a list of {backend, gaussians, width,
 height, steps_per_s (median wall), peak_rss_mb, cpu_ms_per_step (process CPU time of all threads
 per step: less sensitive to other load on the machine than wall time), render_fwd_bwd_ms (the
 floor measured in the same run: render + backward alone, no losses or optimizer), ...}.
 
 OpenMP worker threads that spin after each parallel region starve the main thread on this 2-core
 machine, so the benchmark defaults to ``OMP_WAIT_POLICY=PASSIVE`` (set before torch is imported;
-override it in the environment to compare).
+override it in the environment to compare). Wall time depends strongly on other processes: with one
+other busy process on this 2-core machine, every 2-thread parallel region waits for its descheduled
+thread and the same step takes ~1.5x longer, while ``cpu_ms_per_step`` barely moves; the 1-minute
+load average at the start of each case is recorded (``load_avg``) so runs can be compared.
+
+Threads: the C kernel runs on all cores (``NBS_RASTER_THREADS``, default ``--threads``) while torch's
+own intra-op pool gets ``--torch-threads`` (default 1) for the kernel backend. The step's torch ops are
+small (10k rows, 128x128 maps); splitting each over a second OpenMP runtime's 2 threads cost more
+than it saved: on a quiet machine 2 torch threads gave ~11-13 steps/s, 1 torch thread + 2 kernel
+threads ~20 steps/s (the reference backend keeps ``--threads`` torch threads).
 """
 
 from __future__ import annotations
@@ -83,7 +94,11 @@ def make_trainer(gt: Gaussians, views: list[TrainingView], backend: str, threads
     return Trainer(init, views, cfg, splat, backend=backend)
 
 
-def run_case(n: int, backend: str, steps: int, threads: int, scene, warmup: int = 3) -> dict:
+WARMUP_STEPS = 30  # SH degree reaches 3 at step 30 (sh_increase_every=10)
+
+
+def run_case(n: int, backend: str, steps: int, threads: int, scene, warmup: int = WARMUP_STEPS) -> dict:
+    """``threads``: torch intra-op threads of the trainer (the kernel's come from NBS_RASTER_THREADS)."""
     gt, views = scene
     trainer = make_trainer(gt, views, backend, threads)
     reset_peak_rss()
@@ -92,8 +107,10 @@ def run_case(n: int, backend: str, steps: int, threads: int, scene, warmup: int 
     def one() -> None:
         sizes.append(trainer.step().num_gaussians)
 
-    for _ in range(warmup):  # first Adam step, SH growth
+    for _ in range(warmup):  # SH ramp to degree 3, first Adam steps, first densification
         one()
+    sizes.clear()
+    load_avg = os.getloadavg()[0]
     cpu0 = time.process_time()
     times = time_runs(one, runs=steps, warmup=0, max_seconds=20.0)
     cpu_ms = (time.process_time() - cpu0) * 1e3 / len(times)
@@ -111,16 +128,20 @@ def run_case(n: int, backend: str, steps: int, threads: int, scene, warmup: int 
     return {"backend": backend, "gaussians": n, "width": WIDTH, "height": HEIGHT, "steps_per_s": 1e3 / ms,
             "step_ms": ms, "render_fwd_bwd_ms": render_ms, "cpu_ms_per_step": cpu_ms, "runs": len(times), "gaussians_mean": sum(sizes) / len(sizes),
             "gaussians_final": trainer.model.num_gaussians, "peak_rss_mb": peak_rss_mb(),
-            "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "")}
+            "warmup_steps": warmup, "sh_degree_timed": trainer.active_sh_degree(), "load_avg": load_avg,
+            "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", ""), "torch_threads": threads,
+            "raster_threads": int(os.environ.get("NBS_RASTER_THREADS", "0") or 0)}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer steps (same cases), under a minute")
-    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--threads", type=int, default=None, help="cores for the C kernel (default: all)")
+    ap.add_argument("--torch-threads", type=int, default=1, help="torch intra-op threads (kernel backend)")
     ap.add_argument("--no-reference", action="store_true", help="skip the slow pure-torch reference")
     args = ap.parse_args()
     threads = set_threads(args.threads)
+    os.environ.setdefault("NBS_RASTER_THREADS", str(threads))
     console = Console()
     rows = []
     for n in SIZES:
@@ -128,15 +149,17 @@ def main() -> None:
         backends = ["kernel"] + ([] if args.no_reference else ["reference"])
         for backend in backends:
             if backend == "kernel":
-                steps, warmup = (30 if args.quick else 150), 3
+                steps, warmup = (30 if args.quick else 150), WARMUP_STEPS
             else:
                 steps, warmup = (2, 0) if args.quick else (6, 1)
-            rows.append(run_case(n, backend, steps, threads, scene, warmup))
+            torch_threads = args.torch_threads if backend == "kernel" else threads
+            rows.append(run_case(n, backend, steps, torch_threads, scene, warmup))
             r = rows[-1]
             console.print(f"{backend:9s} N={n:6d} {r['steps_per_s']:7.2f} steps/s  ({r['step_ms']:.1f} ms, "
                           f"{r['runs']} runs, CPU {r['cpu_ms_per_step']:.1f} ms/step, N mean {r['gaussians_mean']:.0f}, "
                           f"peak RSS {r['peak_rss_mb']:.0f} MB)")
-    table = Table(title=f"bench.train: full NBS step, {WIDTH}x{HEIGHT}, {VIEWS} views, {threads} threads")
+    table = Table(title=f"bench.train: full NBS step, {WIDTH}x{HEIGHT}, {VIEWS} views, kernel on "
+                        f"{os.environ['NBS_RASTER_THREADS']} threads, torch on {args.torch_threads} (kernel) / {threads} (ref)")
     for col in ("backend", "N", "steps/s", "ms/step", "render ms", "CPU ms", "x ref", "RSS MB"):
         table.add_column(col)
     for r in rows:

@@ -239,7 +239,8 @@ class SplatConfig(Section):
     sh_increase_every: int = Field(1000, gt=0)
     background: tuple[float, float, float] = (0.0, 0.0, 0.0)
     random_background: bool = False
-    torch_threads: int = Field(2, gt=0)
+    torch_threads: int = Field(1, gt=0, description="torch intra-op threads (small ops: 1 is fastest on 2 cores)")
+    raster_threads: int = Field(2, gt=0, description="OpenMP threads of the CPU splat kernel")
     lpips_weights: str | None = Field(None, description="local TorchScript LPIPS file; None = LPIPS skipped")
 
 

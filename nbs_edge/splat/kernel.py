@@ -91,11 +91,22 @@ def openmp_max_threads() -> int:
     return int(lib.nbs_raster_openmp_threads()) if lib is not None else 0
 
 
+_configured_threads: int | None = None
+
+
+def set_kernel_threads(n: int | None) -> None:
+    """Threads for kernel calls (``SplatConfig.raster_threads``); None = follow torch's thread count."""
+    global _configured_threads
+    _configured_threads = n if n is None else max(1, int(n))
+
+
 def kernel_threads() -> int:
-    """OpenMP threads for one kernel call: NBS_RASTER_THREADS if set, else torch's intra-op thread count."""
+    """OpenMP threads for one kernel call: NBS_RASTER_THREADS if set, else the configured count, else torch's."""
     env = os.environ.get("NBS_RASTER_THREADS")
     if env and env.isdigit() and int(env) > 0:
         return int(env)
+    if _configured_threads is not None:
+        return _configured_threads
     return torch.get_num_threads()
 
 

@@ -8,6 +8,7 @@ A loss over an empty set of valid pixels is 0 (still connected to the graph), ne
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -38,43 +39,75 @@ def l1_loss(pred: Tensor, target: Tensor, mask: Tensor | None = None) -> Tensor:
 # --------------------------------------------------------------------------- SSIM
 
 
-@lru_cache(maxsize=16)
-def _gaussian_windows(groups: int, device: str, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
-    """Separable depthwise conv2d weights ([G, 1, 11, 1], [G, 1, 1, 11]) of the normalised 11-tap
-    Gaussian, sigma 1.5 (cached per channel count, device and dtype)."""
+@lru_cache(maxsize=32)
+def _window_band(n: int, device: str, dtype: torch.dtype) -> Tensor:
+    """[n - 10, n] banded matrix whose row i holds the normalised 11-tap Gaussian (sigma 1.5) at
+    columns i..i+10: ``band @ x`` is the 'valid' 1-D Gaussian filter of x along its first axis."""
+    if n < SSIM_WINDOW:
+        raise ValueError(f"ssim: images must be at least {SSIM_WINDOW}x{SSIM_WINDOW} pixels, got a side of {n}")
     x = torch.arange(SSIM_WINDOW, dtype=torch.float64) - SSIM_WINDOW // 2
     g = torch.exp(-(x**2) / (2 * SSIM_SIGMA**2))
-    g = (g / g.sum()).to(device=device, dtype=dtype)
-    vertical = g.reshape(1, 1, SSIM_WINDOW, 1).expand(groups, 1, SSIM_WINDOW, 1).contiguous()
-    horizontal = g.reshape(1, 1, 1, SSIM_WINDOW).expand(groups, 1, 1, SSIM_WINDOW).contiguous()
-    return vertical, horizontal
+    g = g / g.sum()
+    band = torch.zeros(n - SSIM_WINDOW + 1, n, dtype=torch.float64)
+    rows = torch.arange(n - SSIM_WINDOW + 1)
+    for k in range(SSIM_WINDOW):
+        band[rows, rows + k] = g[k]
+    return band.to(device=device, dtype=dtype)
 
 
-def ssim_map(img1: Tensor, img2: Tensor) -> Tensor:
+def _window_mean(stack: Tensor) -> Tensor:
+    """11x11 Gaussian-weighted 'valid' local means of ``stack`` [M, H, W] -> [M, H-10, W-10]
+    (separable: one banded matmul per axis)."""
+    H, W = stack.shape[-2:]
+    dev, dt = str(stack.device), stack.dtype
+    return _window_band(H, dev, dt) @ stack @ _window_band(W, dev, dt).transpose(0, 1)
+
+
+class SsimTarget(NamedTuple):
+    """Per-target SSIM constants (computed once per training view by ``ssim_target``)."""
+
+    y: Tensor  # [C, H, W] target, channels first
+    mu_y: Tensor  # [C, H-10, W-10] local means
+    var_y: Tensor  # [C, H-10, W-10] local variances
+
+
+def ssim_target(img2: Tensor) -> SsimTarget:
+    """The target-only SSIM moments of ``img2`` [H, W, C] (constant per view: cache and reuse)."""
+    if img2.dim() != 3:
+        raise ValueError(f"ssim: images must be [H, W, C], got {tuple(img2.shape)}")
+    y = img2.permute(2, 0, 1)
+    C = y.shape[0]
+    mu_y, e_yy = _window_mean(torch.cat([y, y * y], dim=0)).split(C, dim=0)
+    return SsimTarget(y, mu_y, e_yy - mu_y * mu_y)
+
+
+def ssim_map(img1: Tensor, img2: Tensor | SsimTarget) -> Tensor:
     """Per-pixel SSIM [H-10, W-10, C] of images [H, W, C] in [0, 1] ('valid' windows only).
 
     Matches ``skimage.metrics.structural_similarity(gaussian_weights=True, sigma=1.5,
     use_sample_covariance=False, data_range=1)``, which also discards the 5-pixel border.
-    The 11x11 window is applied as two 11-tap passes over the 5 stacked moments.
+    ``img2`` may be given as its precomputed ``ssim_target(img2)``.
     """
-    if img1.shape != img2.shape or img1.dim() != 3:
-        raise ValueError(f"ssim: images must be equal [H, W, C], got {tuple(img1.shape)} and {tuple(img2.shape)}")
+    target = img2 if isinstance(img2, SsimTarget) else None
+    shape2 = tuple(target.y.permute(1, 2, 0).shape) if target is not None else tuple(img2.shape)
+    if tuple(img1.shape) != shape2 or img1.dim() != 3:
+        raise ValueError(f"ssim: images must be equal [H, W, C], got {tuple(img1.shape)} and {shape2}")
+    if target is None:
+        target = ssim_target(img2)
     C = img1.shape[-1]
-    wv, wh = _gaussian_windows(5 * C, str(img1.device), img1.dtype)
     x = img1.permute(2, 0, 1)
-    y = img2.permute(2, 0, 1)
-    stack = torch.cat([x, y, x * x, y * y, x * y], dim=0).unsqueeze(0)  # [1, 5C, H, W]
-    mu = F.conv2d(F.conv2d(stack, wv, groups=5 * C), wh, groups=5 * C)[0]
-    mu_x, mu_y, e_xx, e_yy, e_xy = mu.split(C, dim=0)
+    y = target.y.to(img1.dtype)
+    mu_x, e_xx, e_xy = _window_mean(torch.cat([x, x * x, x * y], dim=0)).split(C, dim=0)
+    mu_y, var_y = target.mu_y.to(img1.dtype), target.var_y.to(img1.dtype)
     mu_xx, mu_yy, mu_xy = mu_x * mu_x, mu_y * mu_y, mu_x * mu_y
-    s_xx, s_yy, s_xy = e_xx - mu_xx, e_yy - mu_yy, e_xy - mu_xy
-    num = (2 * mu_xy + _C1) * (2 * s_xy + _C2)
-    den = (mu_xx + mu_yy + _C1) * (s_xx + s_yy + _C2)
+    num = (2 * mu_xy + _C1) * (2 * (e_xy - mu_xy) + _C2)
+    den = (mu_xx + mu_yy + _C1) * ((e_xx - mu_xx) + var_y + _C2)
     return (num / den).permute(1, 2, 0)
 
 
-def ssim(img1: Tensor, img2: Tensor) -> Tensor:
-    """Mean SSIM of images [H, W, C] (11x11 Gaussian window, sigma 1.5, data range 1)."""
+def ssim(img1: Tensor, img2: Tensor | SsimTarget) -> Tensor:
+    """Mean SSIM of images [H, W, C] (11x11 Gaussian window, sigma 1.5, data range 1); ``img2``
+    may be a precomputed ``ssim_target``."""
     return ssim_map(img1, img2).mean()
 
 

@@ -68,6 +68,9 @@ class Trainer:
         self.cfg = cfg or TrainConfig()
         self.splat = splat or SplatConfig()
         torch.set_num_threads(self.splat.torch_threads)
+        from nbs_edge.splat import kernel as _kernel
+
+        _kernel.set_kernel_threads(self.splat.raster_threads)  # measured: torch 1 + kernel 2 = 20.7 vs 11-13 steps/s
         self.backend = backend or self.splat.backend
         model.validate()
         self.model = model
@@ -161,7 +164,7 @@ class Trainer:
         if w.rgb_l1 > 0:
             terms["rgb_l1"] = w.rgb_l1 * L.l1_loss(rgb, view.image, valid)
         if w.ssim > 0:
-            terms["ssim"] = w.ssim * (1.0 - L.ssim(rgb, view.image))
+            terms["ssim"] = w.ssim * (1.0 - L.ssim(rgb, view.ssim_target()))
         depth = out.depth_normalized
         if w.depth_mode != "none" and w.depth_weight > 0:
             if w.depth_mode == "pearson" and view.pearson_target is not None:

@@ -7,6 +7,7 @@ capture is rejected before it can reach a running trainer.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -15,6 +16,9 @@ from torch import Tensor
 from nbs_edge.errors import DataError
 from nbs_edge.geometry import PinholeCamera, inverse
 from nbs_edge.splat.types import RasterCamera
+
+if TYPE_CHECKING:
+    from nbs_edge.splat.losses import SsimTarget
 
 
 def _as_tensor(x: Tensor | np.ndarray | None, dtype: torch.dtype) -> Tensor | None:
@@ -48,6 +52,7 @@ class TrainingView:
     name: str = "view"
     _raster: RasterCamera | None = field(default=None, init=False, repr=False, compare=False)
     _normals_cache: tuple[Tensor, Tensor] | None = field(default=None, init=False, repr=False, compare=False)
+    _ssim_cache: SsimTarget | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         where = f"TrainingView '{self.name}'"
@@ -131,6 +136,14 @@ class TrainingView:
                 valid = valid & self.valid_mask
             self._normals_cache = (n, valid)
         return self._normals_cache
+
+    def ssim_target(self) -> SsimTarget:
+        """The image's SSIM window moments (losses.ssim_target), computed once."""
+        if self._ssim_cache is None:
+            from nbs_edge.splat.losses import ssim_target
+
+            self._ssim_cache = ssim_target(self.image)
+        return self._ssim_cache
 
     def to_dict(self) -> dict:
         """Tensors and plain values only (checkpoint-safe)."""
