@@ -9,33 +9,27 @@ Ground truth for frame ``seq`` (exact colour/depth/instances/object mask and the
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
-import time
-from collections import OrderedDict
 from typing import Any
 
 from nbs_edge.config import NbsConfig
-from nbs_edge.errors import DataError
 from nbs_edge.geometry import PinholeCamera
-from nbs_edge.hal.base import DeviceBase, ReadingBuffer
 from nbs_edge.hal.readings import RgbdFrame
+from nbs_edge.sims.sim_stream import SimStreamDevice
 from nbs_edge.sims.world import SimView, SimWorld
 
 GT_HISTORY = 64  # ~2 s at 30 fps; frames share one exact render while the arm stands still
 
 
-class SimCamera(DeviceBase):
+class SimCamera(SimStreamDevice[RgbdFrame, SimView]):
+    """``ground_truth(seq)`` is the :class:`SimView` (frame + exact render + true pose + prior truth)."""
+
     kind = "camera"
+    history = GT_HISTORY
+    no_truth_message = "no frame rendered yet"
 
     def __init__(self, world: SimWorld, device_id: str = "camera0", fps: float = 30.0) -> None:
-        super().__init__(device_id)
+        super().__init__(device_id, fps)
         self.world = world
-        self.fps = fps
-        self._buffer: ReadingBuffer[RgbdFrame] = ReadingBuffer(device_id)
-        self._task: asyncio.Task[None] | None = None
-        self._seq = 0
-        self._views: OrderedDict[int, SimView] = OrderedDict()
 
     @classmethod
     def from_config(cls, cfg: NbsConfig, context: dict[str, Any]) -> SimCamera:
@@ -45,46 +39,6 @@ class SimCamera(DeviceBase):
     def intrinsics(self) -> PinholeCamera:
         return self.world.camera
 
-    async def _open(self) -> None:
-        self._buffer.bind(asyncio.get_running_loop())
-        self._task = asyncio.create_task(self._stream(), name=f"sim-camera:{self.device_id}")
-
-    async def _close(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
-
-    async def _stream(self) -> None:
-        period = 1.0 / self.fps
-        while True:
-            t0 = time.monotonic()
-            view = await asyncio.to_thread(self.world.camera_view, self._seq, None, self.device_id)
-            self._views[self._seq] = view
-            while len(self._views) > GT_HISTORY:
-                self._views.popitem(last=False)
-            self._seq += 1
-            self._buffer.publish(view.frame)
-            await asyncio.sleep(max(0.0, period - (time.monotonic() - t0)))
-
-    async def read(self, timeout: float) -> RgbdFrame:
-        """The next frame not returned before, within ``timeout`` s (DeviceTimeoutError otherwise)."""
-        self._require_connected()
-        return await self._buffer.wait_fresh(timeout)
-
-    def latest(self, max_age: float) -> RgbdFrame:
-        self._require_connected()
-        return self._buffer.latest(max_age)
-
-    def ground_truth(self, seq: int | None = None) -> SimView:
-        """The :class:`SimView` (frame + exact render + true pose + prior truth) of frame ``seq`` (default: newest)."""
-        if not self._views:
-            raise DataError(f"camera '{self.device_id}': no frame rendered yet")
-        if seq is None:
-            return next(reversed(self._views.values()))
-        view = self._views.get(seq)
-        if view is None:
-            raise DataError(f"camera '{self.device_id}': ground truth of frame {seq} is gone "
-                            f"(kept: {min(self._views)}..{max(self._views)})")
-        return view
+    def _produce(self, seq: int) -> tuple[RgbdFrame, SimView]:
+        view = self.world.camera_view(seq, None, self.device_id)
+        return view.frame, view
