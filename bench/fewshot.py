@@ -5,7 +5,8 @@
 Per seed: 6 training views on the upper hemisphere around the bunny (random azimuth phase and
 elevations), captured by the sim sensors (RGB-D noise growing with z^2, holes), with the sims'
 monocular-depth and mask simulators as priors (per-segment affine mono-depth errors, faulty
-masks, a propagated object mask). The held-out views (34, fixed, never trained on) are clean
+masks, a propagated object mask; per-mask alignment with the sensor-based boundary correction,
+``AlignmentConfig.relabel_sigmas``). The held-out views (34, fixed, never trained on) are clean
 renders. Rows (NBS_PIPELINE.md, the paper's Table):
 
 - no-depth:            random initialisation, RGB losses only (3DGS without depth)
@@ -134,7 +135,8 @@ def depth_errors(cap: Capture) -> list[dict]:
                      "per_mask": float(np.abs(p.depth - gt.depth)[valid].mean()),
                      "object_global": float(np.abs(p.depth_global - gt.depth)[gt.object_mask].mean()),
                      "object_per_mask": float(np.abs(p.depth - gt.depth)[gt.object_mask].mean()),
-                     "fitted": p.report.fitted, "fell_back": p.report.fell_back, "empty": p.report.empty})
+                     "fitted": p.report.fitted, "fell_back": p.report.fell_back, "empty": p.report.empty,
+                     "relabelled": p.report.relabelled, "sensor_kept": p.report.sensor_kept})
     return rows
 
 
@@ -253,11 +255,13 @@ def write_markdown(rows: list[dict], meta: dict, path) -> None:
         lines.append(f"| {r['method']} | {r['psnr']:.2f} +- {r['psnr_std']:.2f} | {r['ssim']:.3f} +- {r['ssim_std']:.3f} "
                      f"| {r['d_abs']:.4f} +- {r['d_abs_std']:.4f} | {r['d_abs_o']:.4f} +- {r['d_abs_o_std']:.4f} "
                      f"| {fmt(p.get('psnr'))} | {fmt(p.get('ssim'))} | {fmt(p.get('d_abs'))} |")
-    lines += ["", "Per-view depth error of the priors (mean |aligned - truth|, m), seed 0:", "",
-              "| view | global | per-mask | object global | object per-mask |", "|---|---|---|---|---|"]
+    lines += ["", "Per-view depth error of the priors (mean |aligned - truth|, m), seed 0, with the pixels the "
+              "boundary correction relabelled or gave the sensor reading:", "",
+              "| view | global | per-mask | object global | object per-mask | relabelled | sensor kept |",
+              "|---|---|---|---|---|---|---|"]
     for e in meta["prior_errors"]:
         lines.append(f"| {e['view']} | {e['global']:.4f} | {e['per_mask']:.4f} | {e['object_global']:.4f} "
-                     f"| {e['object_per_mask']:.4f} |")
+                     f"| {e['object_per_mask']:.4f} | {e['relabelled']} | {e['sensor_kept']} |")
     path.write_text("\n".join(lines) + "\n")
 
 

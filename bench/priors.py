@@ -3,7 +3,7 @@
     python -m bench.priors [--quick] [--masks 200] [--robust huber|none]
 
 Times ``align_depth`` (global fit, then every mask's Huber fit by vectorised IRLS, background and
-object masks) and, as the baseline in the same run, the straightforward per-mask Python loop
+object masks, the sensor-based boundary correction) and, as the baseline in the same run, the straightforward per-mask Python loop
 (boolean-indexed full-image work and an IRLS loop per mask) on the same data. Target: well under
 100 ms per view. Writes bench/results/priors.json.
 """
@@ -98,8 +98,10 @@ def main() -> None:
     mono, sensor, masks = synthetic_view(args.masks)
     runs = 5 if args.quick else 21
     result = align_depth(mono, sensor, masks, cfg=cfg)
+    # the loop has no boundary correction: agreement is checked on the per-mask fits alone
+    uncorrected = align_depth(mono, sensor, masks, cfg=cfg.model_copy(update={"relabel_sigmas": 0.0}))
     reference = loop_align(mono, sensor, masks, cfg)
-    agree = float(np.max(np.abs(result.depth - reference)))
+    agree = float(np.max(np.abs(uncorrected.depth - reference)))
     cpu0 = time.process_time()
     ms = median(time_runs(lambda: align_depth(mono, sensor, masks, cfg=cfg), runs=runs, warmup=2))
     cpu_ms = (time.process_time() - cpu0) * 1e3 / (runs + 2)
@@ -109,13 +111,15 @@ def main() -> None:
         "image": f"{W}x{H}", "masks": args.masks, "robust": args.robust, "threads": threads,
         "align_ms_median": ms, "align_cpu_ms_mean": cpu_ms, "loop_baseline_ms_median": base_ms, "speedup_vs_loop": base_ms / ms,
         "max_abs_diff_vs_loop_m": agree, "fitted": r.fitted, "fell_back": r.fell_back, "empty": r.empty,
+        "relabelled": r.relabelled, "sensor_kept": r.sensor_kept,
         "target_ms": 100.0, "meets_target": ms < 100.0,
     }
     path = write_results("priors", [row])
     console.print(f"align_depth {W}x{H}, {args.masks} masks ({args.robust}): median [bold]{ms:.1f} ms[/] "
                   f"(target < 100 ms; CPU time {cpu_ms:.1f} ms); per-mask loop baseline {base_ms:.1f} ms -> {base_ms / ms:.1f}x faster")
-    console.print(f"masks fitted {r.fitted}, fell back {r.fell_back}, empty {r.empty}; "
-                  f"max |vectorised - loop| = {agree:.2e} m; wrote {path}")
+    console.print(f"masks fitted {r.fitted}, fell back {r.fell_back}, empty {r.empty}; boundary correction: "
+                  f"{r.relabelled} px relabelled, {r.sensor_kept} px sensor kept; "
+                  f"max |vectorised - loop| (no correction) = {agree:.2e} m; wrote {path}")
 
 
 if __name__ == "__main__":

@@ -300,6 +300,14 @@ class AlignmentConfig(Section):
     huber_delta_m: float = Field(0.01, gt=0)
     specular_object: bool = Field(False, description="object takes the background fit (mirror-like)")
     irls_iterations: int = Field(30, gt=0, description="max IRLS iterations of the Huber fits")
+    relabel_sigmas: float = Field(
+        3.0, ge=0, description="a pixel whose aligned depth is off its sensor reading by more than this many "
+        "sensor noise stds moves to the neighbouring mask whose fit explains the reading (0 = off)")
+    relabel_radius_px: int = Field(2, ge=0, description="how far (px) a pixel may look for that mask")
+    keep_sensor: bool = Field(True, description="where no mask's fit explains a corroborated sensor reading, "
+                              "keep the reading (needs relabel_sigmas > 0)")
+    sensor_noise_base_m: float = Field(0.002, ge=0, description="sensor depth noise std at 0 m (relabelling)")
+    sensor_noise_quadratic: float = Field(0.004, ge=0, description="sensor noise std grows by this * z^2 (m per m^2)")
 
 
 class LiftingConfig(Section):

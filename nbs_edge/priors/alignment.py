@@ -11,6 +11,12 @@ Steps (NBS_PIPELINE.md, "Depth priors per view"):
    exactly the pixels it is applied to (the mask minus the later masks). Pixels in no mask form a
    background mask with its own fit. The object mask comes last (it wins) and is fitted with
    s >= 0; an object flagged specular takes the background's fit.
+4. Boundary correction (``relabel_sigmas``, relabel.py): a pixel whose aligned depth contradicts its
+   sensor reading beyond the sensor's noise moves to the neighbouring mask whose fit explains the
+   reading (masks are a pixel or two off at silhouettes). Where no neighbour's fit does and a
+   neighbouring reading corroborates the sensor (``keep_sensor``), the sensor reading is kept: the
+   aligned depth keeps the sensor's metric accuracy and the mono depth's shape and coverage. The
+   report counts both.
 
 Fits are Huber M-estimates by IRLS (``robust="huber"``, threshold ``huber_delta_m``; the
 whole-image fits use at least 1.345 robust sigmas of their residuals, as the spread there is the
@@ -36,6 +42,7 @@ from scipy import sparse
 
 from nbs_edge.config import AlignmentConfig
 from nbs_edge.errors import DataError
+from nbs_edge.priors.relabel import keep_sensor_readings, relabel_by_sensor, sensor_noise_bound
 from nbs_edge.priors.views import check_image_shape, check_masks
 
 MonoKind = Literal["relative_inverse", "metric"]
@@ -85,6 +92,8 @@ class AlignmentReport:
     global_fit: AffineFit
     global_source: Literal["fitted", "previous", "identity"]
     conversion: Literal["metric", "inverse_fitted", "inverse_unscaled"]
+    relabelled: int = 0  # pixels moved to a neighbouring mask whose fit explains their sensor reading
+    sensor_kept: int = 0  # pixels where a corroborated sensor reading replaced a contradicting aligned depth
     notes: tuple[str, ...] = ()
 
     def to_dict(self) -> dict:
@@ -349,7 +358,15 @@ def align_depth(
             notes.append("object fit had s < 0: refitted with s = 0")
         object_fit = AffineFit(float(s[o]), float(t[o]), int(fits.count[o]))
 
+    relabelled = kept = 0
+    if cfg.relabel_sigmas > 0:
+        bound = sensor_noise_bound(sensor, cfg.relabel_sigmas, cfg.sensor_noise_base_m, cfg.sensor_noise_quadratic)
+        frozen = object_mask if (object_mask is not None and cfg.specular_object) else None
+        groups, relabelled = relabel_by_sensor(x, sensor, groups, s, t, bound, cfg.relabel_radius_px, frozen)
+        labels = np.where(groups == M + 1, -1, groups).astype(np.int32)
     depth = np.where(has_x, np.maximum(s[groups] * x + t[groups], 0.0), 0.0)
+    if cfg.relabel_sigmas > 0 and cfg.keep_sensor:
+        depth, kept = keep_sensor_readings(depth, sensor, bound, frozen)
 
     st = status[:M]
     report = AlignmentReport(
@@ -365,6 +382,8 @@ def align_depth(
         global_fit=global_fit,
         global_source=source,
         conversion=conversion,  # type: ignore[arg-type]
+        relabelled=relabelled,
+        sensor_kept=kept,
         notes=tuple(notes),
     )
     return AlignmentResult(
