@@ -1,6 +1,6 @@
 """The paper's few-shot ablation on the sim bunny scene: which depth prior makes 6 views enough.
 
-    python -m bench.fewshot [--quick] [--steps S] [--seeds 0 1 2] [--heldout 34]
+    python -m bench.fewshot [--quick] [--steps S] [--seeds 0 1 2] [--heldout 34] [--methods ...] [--name N]
 
 Per seed: 6 training views on the upper hemisphere around the bunny (random azimuth phase and
 elevations), captured by the sim sensors (RGB-D noise growing with z^2, holes), with the sims'
@@ -255,7 +255,7 @@ def write_markdown(rows: list[dict], meta: dict, path) -> None:
         lines.append(f"| {r['method']} | {r['psnr']:.2f} +- {r['psnr_std']:.2f} | {r['ssim']:.3f} +- {r['ssim_std']:.3f} "
                      f"| {r['d_abs']:.4f} +- {r['d_abs_std']:.4f} | {r['d_abs_o']:.4f} +- {r['d_abs_o_std']:.4f} "
                      f"| {fmt(p.get('psnr'))} | {fmt(p.get('ssim'))} | {fmt(p.get('d_abs'))} |")
-    lines += ["", "Per-view depth error of the priors (mean |aligned - truth|, m), seed 0, with the pixels the "
+    lines += ["", f"Per-view depth error of the priors (mean |aligned - truth|, m), seed {meta['seeds'][0]}, with the pixels the "
               "boundary correction relabelled or gave the sensor reading:", "",
               "| view | global | per-mask | object global | object per-mask | relabelled | sensor kept |",
               "|---|---|---|---|---|---|---|"]
@@ -300,6 +300,7 @@ def main() -> None:
     ap.add_argument("--heldout", type=int, default=None)
     ap.add_argument("--methods", nargs="+", default=METHODS, choices=METHODS)
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--name", default=None, help="results file stem (default fewshot / fewshot_quick)")
     args = ap.parse_args()
     threads = set_threads(args.threads)
     steps = args.steps or (150 if args.quick else 700)
@@ -330,7 +331,7 @@ def main() -> None:
     meta = {"scene": SCENE, "views": VIEWS, "steps": steps, "seeds": seeds, "heldout": n_held,
             "image": f"{cam.width}x{cam.height}", "minutes": minutes, "threads": threads, "prior_errors": prior_errors}
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
-    name = "fewshot_quick" if args.quick else "fewshot"
+    name = args.name or ("fewshot_quick" if args.quick else "fewshot")
     (RESULTS_DIR / f"{name}.json").write_text(json.dumps({**meta, "rows": rows, "runs": runs}, indent=2) + "\n")
     write_markdown(rows, meta, RESULTS_DIR / f"{name}.md")
     write_plot(rows, RESULTS_DIR / f"{name}.png")
