@@ -358,14 +358,16 @@ def align_depth(
             notes.append("object fit had s < 0: refitted with s = 0")
         object_fit = AffineFit(float(s[o]), float(t[o]), int(fits.count[o]))
 
+    # boundary correction by the sensor (off when relabel_sigmas is 0)
+    correct = cfg.relabel_sigmas > 0
+    bound = sensor_noise_bound(sensor, cfg.relabel_sigmas, cfg.sensor_noise_base_m, cfg.sensor_noise_quadratic)
+    frozen = object_mask if (object_mask is not None and cfg.specular_object) else None
     relabelled = kept = 0
-    if cfg.relabel_sigmas > 0:
-        bound = sensor_noise_bound(sensor, cfg.relabel_sigmas, cfg.sensor_noise_base_m, cfg.sensor_noise_quadratic)
-        frozen = object_mask if (object_mask is not None and cfg.specular_object) else None
+    if correct:
         groups, relabelled = relabel_by_sensor(x, sensor, groups, s, t, bound, cfg.relabel_radius_px, frozen)
         labels = np.where(groups == M + 1, -1, groups).astype(np.int32)
     depth = np.where(has_x, np.maximum(s[groups] * x + t[groups], 0.0), 0.0)
-    if cfg.relabel_sigmas > 0 and cfg.keep_sensor:
+    if correct and cfg.keep_sensor:
         depth, kept = keep_sensor_readings(depth, sensor, bound, frozen)
 
     st = status[:M]
