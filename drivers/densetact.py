@@ -20,7 +20,6 @@ Per-sensor calibration file (JSON)::
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import threading
 from dataclasses import dataclass
@@ -30,6 +29,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from nbs_edge.drivers.calibration_file import read_calibration_json
 from nbs_edge.drivers.video_source import CaptureSettings, OpenCvFrameSource, list_v4l2_by_id
 from nbs_edge.geometry import FisheyeCamera
 from nbs_edge.hal.base import DeviceBase, ReadingBuffer
@@ -121,13 +121,7 @@ class DenseTactCalibration:
 
     @classmethod
     def load(cls, path: str | Path) -> DenseTactCalibration:
-        p = Path(path)
-        if not p.is_file():
-            raise DataError(f"{p}: DenseTact calibration file not found")
-        try:
-            data = json.loads(p.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise DataError(f"{p}: not valid JSON: {exc}") from None
+        p, data = read_calibration_json(path, "DenseTact")
         return cls.from_dict(data, str(p))
 
     def to_dict(self) -> dict[str, Any]:

@@ -7,12 +7,12 @@ image to cover the output, then crop the centre.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from nbs_edge.drivers.calibration_file import read_calibration_json
 from nbs_edge.errors import DataError, MissingExtraError
 from nbs_edge.geometry import PinholeCamera
 
@@ -40,13 +40,7 @@ def socket_by_name(name: str) -> Any:
 def load_calibration(path: str | Path) -> Any:
     """A ``dai.CalibrationHandler`` from an eeprom JSON file (as ``eepromToJsonFile`` writes)."""
     dai = require_depthai()
-    p = Path(path)
-    if not p.is_file():
-        raise DataError(f"{p}: OAK-D calibration file not found")
-    try:
-        data = json.loads(p.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DataError(f"{p}: not valid JSON: {exc}") from None
+    p, data = read_calibration_json(path, "OAK-D")
     if not isinstance(data, dict) or not isinstance(data.get("cameraData"), list) or not data["cameraData"]:
         raise DataError(f"{p}: field 'cameraData' missing or empty (not a depthai eeprom JSON)")
     try:

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import Field, ValidationError
+from pydantic import Field
 
-from nbs_edge.config import CameraConfig, Section
+from nbs_edge.config import CameraConfig, Section, validate_options
 from nbs_edge.errors import ConfigError, DataError
 from nbs_edge.hal.errors import ProtocolError
 
@@ -63,11 +63,7 @@ class OakDPlan:
 
 def plan_pipeline(cam: CameraConfig) -> OakDPlan:
     """Validate ``camera`` for the OAK-D; ConfigError names the offending dotted key."""
-    try:
-        opts = OakDOptions.model_validate(cam.options)
-    except ValidationError as exc:
-        lines = [f"camera.options.{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors()]
-        raise ConfigError("invalid OAK-D options\n  " + "\n  ".join(lines)) from None
+    opts = validate_options(OakDOptions, cam.options, "camera.options", "OAK-D options")
     if cam.width % 16:
         raise ConfigError(f"camera.width: {cam.width} must be a multiple of 16 (depth aligned to colour)")
     if not 1.0 <= cam.fps <= 60.0:

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from pydantic import Field, ValidationError
+from pydantic import Field
 
-from nbs_edge.config import CameraConfig, Section
+from nbs_edge.config import CameraConfig, Section, validate_options
 from nbs_edge.drivers.session_camera import CameraSession, SessionCamera
 from nbs_edge.errors import ConfigError, DataError, DeviceInitError, DeviceUnavailableError, MissingExtraError
 from nbs_edge.geometry import PinholeCamera
@@ -60,11 +60,7 @@ class RealSensePlan:
 
 
 def plan_streams(cam: CameraConfig) -> RealSensePlan:
-    try:
-        opts = RealSenseOptions.model_validate(cam.options)
-    except ValidationError as exc:
-        lines = [f"camera.options.{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors()]
-        raise ConfigError("invalid RealSense options\n  " + "\n  ".join(lines)) from None
+    opts = validate_options(RealSenseOptions, cam.options, "camera.options", "RealSense options")
     if int(cam.fps) != cam.fps:
         raise ConfigError(f"camera.fps: RealSense streams need an integer rate, got {cam.fps}")
     return RealSensePlan(cam.width, cam.height, cam.fps, opts)

@@ -15,7 +15,7 @@ import difflib
 import os
 import tomllib
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, ValidationError, field_validator
@@ -436,6 +436,19 @@ def _format_error(err: dict[str, Any], root: type[BaseModel]) -> str:
         hint = f"; did you mean '{close[0]}'?" if close else f"; valid keys: {', '.join(sorted(keys))}"
         return f"{path}: unknown key{hint}"
     return f"{path}: {err['msg']} (got {err.get('input')!r})"
+
+
+SectionT = TypeVar("SectionT", bound=BaseModel)
+
+
+def validate_options(model: type[SectionT], data: dict[str, Any], prefix: str, what: str) -> SectionT:
+    """``model`` validated from ``data`` (e.g. a driver's ``camera.options``); ConfigError lists every
+    problem as ``prefix.key: message`` under ``invalid <what>``."""
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        lines = [f"{prefix}.{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors()]
+        raise ConfigError(f"invalid {what}\n  " + "\n  ".join(lines)) from None
 
 
 def parse_config(data: dict[str, Any], source: str = "<config>") -> NbsConfig:

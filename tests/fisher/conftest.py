@@ -10,6 +10,7 @@ import torch
 from nbs_edge.fisher.params import GaussianParams
 from nbs_edge.geometry import inverse, look_at
 from nbs_edge.splat.types import RasterCamera
+from tests.torch_threads import one_thread
 
 
 def make_params(n: int = 30, seed: int = 0, dtype: torch.dtype = torch.float64, spread: float = 0.6,
@@ -52,10 +53,8 @@ def tiny_scene() -> tuple[GaussianParams, RasterCamera]:
 @pytest.fixture(autouse=True, scope="module")
 def _single_thread():
     """Tiny tensors: intra-op threads only add contention on the shared 2-core machine (10x slower)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+    with one_thread():
+        yield
 
 
 @pytest.fixture

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from nbs_edge.planning.kinematics import Gen3Kinematics
+from tests.torch_threads import one_thread
 
 
 @pytest.fixture(scope="session")
@@ -15,9 +16,5 @@ def kin() -> Gen3Kinematics:
 @pytest.fixture(autouse=True, scope="module")
 def _single_thread():
     """Small batched tensors: intra-op threads only add contention on the shared 2-core machine."""
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+    with one_thread():
+        yield

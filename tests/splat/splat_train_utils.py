@@ -6,8 +6,6 @@ parallel regions slow these tiny problems down by an order of magnitude.
 
 from __future__ import annotations
 
-from contextlib import contextmanager
-
 import pytest
 import torch
 
@@ -15,6 +13,7 @@ from nbs_edge.config import SplatConfig, TrainConfig
 from nbs_edge.geometry import PinholeCamera
 from nbs_edge.splat.model import Gaussians
 from nbs_edge.splat.views import orbit_poses, render_views
+from tests.torch_threads import one_thread
 
 
 def random_gaussians(n: int, seed: int = 0, spread: float = 0.5, scale: float = 0.04, opacity: float = 0.8,
@@ -27,17 +26,6 @@ def random_gaussians(n: int, seed: int = 0, spread: float = 0.5, scale: float = 
     extras = torch.where(means[:, :1] > 0, 5.0, -5.0)
     return Gaussians.create(means, scales, quats, opacity, torch.rand(n, 3, generator=g), extras,
                             sh_degree=sh_degree)
-
-
-@contextmanager
-def one_thread():
-    """Run the block with one torch thread, then restore the previous count."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
 
 
 @pytest.fixture(autouse=True)

@@ -18,6 +18,7 @@ from nbs_edge.splat.binning import bin_gaussians
 from nbs_edge.splat.project import project_gaussians
 from nbs_edge.splat.types import RasterCamera
 from tests.fisher.conftest import camera_looking_at, make_params, tiny_scene
+from tests.torch_threads import one_thread
 
 pytestmark = pytest.mark.skipif(not kernel.available(), reason=f"kernel not built: {kernel.load_error()}")
 
@@ -27,10 +28,8 @@ VARIANTS = ("per_channel", "channel_sum")
 
 @pytest.fixture(autouse=True)
 def _single_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+    with one_thread():
+        yield
 
 
 def gram_args(params, camera, dtype=torch.float64):
