@@ -77,3 +77,18 @@ def write_results(name: str, rows: list[dict]) -> Path:
     tmp.write_text(json.dumps(rows, indent=2) + "\n")
     tmp.replace(path)
     return path
+
+
+def git_commit() -> str:
+    """The checkout's HEAD commit, with ``+dirty`` when tracked files differ from it ("unknown" outside git)."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")

@@ -44,6 +44,7 @@ from nbs_edge.config import PriorsConfig, SplatConfig, TrainConfig  # noqa: E402
 from nbs_edge.geometry import PinholeCamera, inverse, look_at, transform_points  # noqa: E402
 from nbs_edge.priors import PriorPipeline, PriorView, ViewPriors, lift_views  # noqa: E402
 from nbs_edge.priors.lifting import knn_scale, random_quats  # noqa: E402
+from nbs_edge.sims.prior_models import lookup_in, sim_prior_models  # noqa: E402
 from nbs_edge.sims.renderer import Renderer, RenderResult  # noqa: E402
 from nbs_edge.sims.scenes import build_scene  # noqa: E402
 from nbs_edge.sims.sensors import RgbdSensorModel, SimMaskGenerator, SimMonoDepth, ViewTruth, view_seed  # noqa: E402
@@ -107,15 +108,16 @@ def capture(seed: int, quick: bool = False, renderer: Renderer | None = None) ->
     renderer = renderer or Renderer(scene)
     cam = camera(quick)
     sensor = RgbdSensorModel()
-    pipe = PriorPipeline.from_config(PriorsConfig(), SimMonoDepth(), SimMaskGenerator(), SimMaskGenerator())
+    view_truths: dict[int, ViewTruth] = {}
+    models = sim_prior_models(SimMonoDepth(), SimMaskGenerator(), lookup_in(view_truths))
+    pipe = PriorPipeline.from_config(PriorsConfig(), models.mono_depth, models.masks, models.object_masker)
     center = np.asarray(scene.object_center, dtype=np.float64)
     views, truths, priors = [], [], []
     for i, T in enumerate(training_poses(center, seed)):
         gt = renderer.render(cam, T)
         rng = np.random.default_rng([seed, i, 17])
-        truth = ViewTruth.from_render(gt, view_seed(seed, i))
-        view = PriorView(sensor.measure_color(gt, rng), sensor.measure_depth(gt, rng), cam, T, view_id=i,
-                         extras={"truth": truth})
+        view_truths[i] = ViewTruth.from_render(gt, view_seed(seed, i))
+        view = PriorView(sensor.measure_color(gt, rng), sensor.measure_depth(gt, rng), cam, T, view_id=i, seq=i)
         prompt = None
         if i == 0:
             uv, _ = cam.project(transform_points(inverse(T), center))

@@ -40,10 +40,10 @@ from rich.console import Console  # noqa: E402
 from rich.progress import Progress  # noqa: E402
 
 from bench.common import RESULTS_DIR, set_threads  # noqa: E402
-from bench.nbv_setup import Sizes, Trial, build_trial, candidate_pose  # noqa: E402
+from bench.nbv_setup import Sizes, Trial, build_trial  # noqa: E402
+from nbs_edge.fisher.view_selector import ViewSelector  # noqa: E402
 from nbs_edge.splat.metrics import evaluate  # noqa: E402
 from nbs_edge.splat.trainer import Trainer  # noqa: E402
-from nbs_edge.supervisor.selection_stage import Selector  # noqa: E402
 
 METHODS = ["random", "farthest", "fisher-rgb", "fisher-depth", "fisher-combined"]
 SCENES = ["bunny", "table"]
@@ -60,7 +60,7 @@ def run_method(trial: Trial, method: str, seed: int) -> dict:
     cfg.fisher.strategy = method  # type: ignore[assignment]
     sizes = trial.sizes
     trainer = Trainer(trial.initial_model(), list(trial.initial), cfg.train, cfg.splat, seed=seed)
-    selector = Selector(cfg, None, seed=seed)  # type: ignore[arg-type]  # candidates come from the pool, not the planner
+    selector = ViewSelector(cfg.fisher, seed=seed)  # candidates come from the pool, not the planner
     taken: set[int] = set()
     picks: list[int] = []
     selection_s: list[float] = []
@@ -71,16 +71,16 @@ def run_method(trial: Trial, method: str, seed: int) -> dict:
         offer = trial.candidates(k, taken)
         if not offer:
             break
-        outcome = selector.select(trainer.snapshot(), list(trainer.views), [candidate_pose(trial.pool[i]) for i in offer],
-                                  trial.pool[0].camera, trainer.active_sh_degree(), math.inf)
-        if outcome.selection.best is None:
-            raise RuntimeError(f"{method}: no candidate could be scored at round {k}: {outcome.selection.errors}")
-        best = offer[outcome.selection.best]
-        offers.append({"offer": offer, "scores": [None if math.isnan(x) else x for x in outcome.selection.scores]})
+        sel = selector.select(trainer.snapshot(), list(trainer.views), [trial.pool[i].raster_camera for i in offer],
+                              trainer.active_sh_degree())
+        if sel.best is None:
+            raise RuntimeError(f"{method}: no candidate could be scored at round {k}: {sel.errors}")
+        best = offer[sel.best]
+        offers.append({"offer": offer, "scores": [None if math.isnan(x) else x for x in sel.scores]})
         trainer.add_view(trial.pool[best])
         taken.add(best)
         picks.append(best)
-        selection_s.append(outcome.selection.elapsed)
+        selection_s.append(sel.elapsed)
     trainer.train(sizes.steps - trainer.step_count)
     train_s = time.perf_counter() - t0
     m = evaluate(trainer.snapshot(), trial.heldout, None, None, trainer.backend)

@@ -15,10 +15,9 @@ import torch
 
 from nbs_edge.config import NbsConfig, parse_config
 from nbs_edge.errors import DataError
-from nbs_edge.planning.candidates import CandidatePose
 from nbs_edge.priors.pipeline import PriorPipeline
 from nbs_edge.sims.capture import plan_capture
-from nbs_edge.sims.runtime_support import SimSupport
+from nbs_edge.sims.truth import SimTruth
 from nbs_edge.sims.world import SimView, SimWorld
 from nbs_edge.splat.model import Gaussians
 from nbs_edge.splat.views import TrainingView
@@ -91,7 +90,7 @@ def bench_config(scene: str, sizes: Sizes, method: str = "auto") -> NbsConfig:
 
 
 class _CaptureCamera:
-    """What SimSupport reads from a sim camera: the ground truth of frame ``seq``."""
+    """What SimTruth reads from a sim camera: the ground truth of frame ``seq``."""
 
     def __init__(self) -> None:
         self.views: dict[int, SimView] = {}
@@ -114,10 +113,9 @@ def build_trial(scene: str, seed: int, sizes: Sizes, method: str = "auto") -> Tr
     world = SimWorld(cfg)
     plan = plan_capture(cfg, sizes.capture_views, sizes.eval_views, seed)
     cam = _CaptureCamera()
-    support = SimSupport(cfg, world)
-    support.attach(cam)
-    mono, masks, obj = support.prior_plugins()
-    pipeline = PriorPipeline.from_config(cfg.priors, mono, masks, obj)
+    truth = SimTruth(cfg, world, cam)
+    models = truth.prior_models()
+    pipeline = PriorPipeline.from_config(cfg.priors, models.mono_depth, models.masks, models.object_masker)
     initial_idx, pool_idx = split_capture(sizes.capture_views, sizes.initial_views, seed)
     # a capture index is also the frame seq: noise and prior-sim seeds follow it, as in a real capture
     sim_views = {i: world.camera_view(i, plan.T_base_camera[i], cfg.camera.id) for i in initial_idx + pool_idx}
@@ -126,7 +124,7 @@ def build_trial(scene: str, seed: int, sizes: Sizes, method: str = "auto") -> Tr
     views: dict[int, TrainingView] = {}
     for n, i in enumerate(initial_idx + pool_idx):  # initial views first: the first one starts the object track
         frame = sim_views[i].frame
-        pv, priors = process_frame(pipeline, frame, i, support, first=n == 0)
+        pv, priors = process_frame(pipeline, frame, i, truth, first=n == 0)
         views[i] = training_view(frame, priors, f"view-{i:03d}")
         if i in initial_idx:
             prior_pairs.append((pv, priors))
@@ -139,8 +137,3 @@ def build_trial(scene: str, seed: int, sizes: Sizes, method: str = "auto") -> Tr
     return Trial(scene, seed, cfg, [views[i] for i in initial_idx], [views[i] for i in pool_idx], heldout,
                  lifted.as_tensors(), sizes)
 
-
-def candidate_pose(view: TrainingView) -> CandidatePose:
-    """A pool view as a (feasible, captured) candidate for the supervisor's Selector."""
-    T = np.asarray(view.T_world_camera, dtype=np.float64)
-    return CandidatePose(T, T, None, True, "ok")

@@ -28,7 +28,6 @@ import asyncio  # noqa: E402
 import json  # noqa: E402
 import statistics  # noqa: E402
 import tempfile  # noqa: E402
-import threading  # noqa: E402
 import time  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -37,7 +36,7 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 from rich.console import Console  # noqa: E402
 
-from bench.common import RESULTS_DIR  # noqa: E402
+from bench.common import RESULTS_DIR, git_commit  # noqa: E402
 from nbs_edge.cli.run_cmd import build_config  # noqa: E402
 from nbs_edge.config import NbsConfig, parse_config  # noqa: E402
 from nbs_edge.splat.model import Gaussians  # noqa: E402
@@ -57,83 +56,19 @@ QUICK = {  # like tests/hil/conftest.py: a tiny scene, few steps
 
 
 class TimedSupervisor(Supervisor):
-    """The supervisor, recording step end times, selection decisions and the state right after lifting."""
+    """The supervisor, keeping the trainer's state right after lifting (the bare replay starts there).
 
-    def __init__(self, cfg: NbsConfig, out_dir: Path, selection_nice: int | None = None) -> None:
+    Step end times, selection decisions and stage timings are the supervisor's own figures
+    (``stats.step_ends``, ``stats.decisions``, ``stats.stage_s``)."""
+
+    def __init__(self, cfg: NbsConfig, out_dir: Path) -> None:
         super().__init__(cfg, out_dir, progress=False)
-        self.selection_nice = selection_nice  # experiment: score candidates in a thread of lower OS priority
-        self.step_times: list[tuple[float, int, int]] = []  # (perf_counter at step end, step, gaussians)
-        self.decisions: list[float] = []  # perf_counter when each selection returned
         self.initial_state: dict | None = None
-        self.stage_s: dict[str, list[float]] = {"h_train": [], "move": [], "capture": [], "priors": []}
-
-    def _timed(self, stage: str, fn: Any) -> Any:
-        def wrapper(*args: Any, **kwargs: Any) -> Any:
-            t0 = time.perf_counter()
-            try:
-                return fn(*args, **kwargs)
-            finally:
-                self.stage_s[stage].append(time.perf_counter() - t0)
-        return wrapper
-
-    async def _move(self, cand: Any) -> Any:
-        t0 = time.perf_counter()
-        try:
-            return await super()._move(cand)
-        finally:
-            self.stage_s["move"].append(time.perf_counter() - t0)
-
-    async def _capture(self, after_ns: int) -> Any:
-        t0 = time.perf_counter()
-        try:
-            return await super()._capture(after_ns)
-        finally:
-            self.stage_s["capture"].append(time.perf_counter() - t0)
-
-    def _on_step(self, step: int, result: Any) -> None:
-        self.step_times.append((time.perf_counter(), step, int(result.num_gaussians)))
-        super()._on_step(step, result)
-
-    async def _initial_views(self) -> None:
-        await super()._initial_views()
-        assert self.trainer is not None
-        self.initial_state = self.trainer.state_dict()
 
     async def _train_and_acquire(self) -> None:
-        assert self.selector is not None
-        select = self.selector.select
-
-        def timed_select(*args: Any, **kwargs: Any) -> Any:
-            out = select(*args, **kwargs) if self.selection_nice is None else _niced(self.selection_nice, select,
-                                                                                      *args, **kwargs)
-            self.decisions.append(time.perf_counter())
-            return out
-
-        self.selector.select = timed_select  # type: ignore[method-assign]
-        # H_train (re)built inside Selector.select, before the budgeted strategy.select
-        self.selector._h_train_for = self._timed("h_train", self.selector._h_train_for)  # type: ignore[method-assign]
-        assert self.pipeline is not None
-        self.pipeline.process = self._timed("priors", self.pipeline.process)  # type: ignore[method-assign]
+        assert self.trainer is not None
+        self.initial_state = self.trainer.state_dict()
         await super()._train_and_acquire()
-
-
-def _niced(nice: int, fn: Any, *args: Any, **kwargs: Any) -> Any:
-    """``fn(*args)`` in a fresh thread whose Linux nice value is ``nice`` (its OpenMP team inherits it)."""
-    box: dict[str, Any] = {}
-
-    def body() -> None:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
-        try:
-            box["out"] = fn(*args, **kwargs)
-        except BaseException as exc:  # noqa: BLE001 - re-raised in the caller
-            box["err"] = exc
-
-    t = threading.Thread(target=body, name="nbs-select-niced")
-    t.start()
-    t.join()
-    if "err" in box:
-        raise box["err"]
-    return box["out"]
 
 
 @dataclass
@@ -225,12 +160,10 @@ async def _in_thread(cfg: NbsConfig, state: dict, steps: int, devices: tuple[str
         await d.connect()
     trainer = _fresh_trainer(cfg, state)
     ends: list[float] = []
-    thread = TrainingThread(trainer.step, steps, cfg.splat.torch_threads,
-                            on_step=lambda _s, _r: ends.append(time.perf_counter()))
+    thread = TrainingThread(trainer.step, steps, on_step=lambda _s, _r: ends.append(time.perf_counter()))
     try:
         thread.start()
-        while thread.alive and thread.step < steps:
-            await asyncio.sleep(0.02)  # as the supervisor's _wait_for_step polls
+        await thread.wait_for_step(steps)  # as the supervisor waits
         thread.stop()
         await asyncio.to_thread(thread.join, 30.0)
     finally:
@@ -267,45 +200,60 @@ def latencies(sup: TimedSupervisor, log: StepLog) -> list[dict[str, float]]:
     return out
 
 
-def run(cfg: NbsConfig, console: Console, attribution_steps: int = 0, selection_nice: int | None = None) -> dict:
+def one_pair(cfg: NbsConfig) -> tuple[TimedSupervisor, StepLog, StepLog, float]:
+    """One runtime run, then its bare replay right after it: (supervisor, runtime log, bare log, run seconds)."""
     with tempfile.TemporaryDirectory(prefix="nbs_runtime_") as tmp:
-        sup = TimedSupervisor(cfg, Path(tmp) / "session", selection_nice)
+        sup = TimedSupervisor(cfg, Path(tmp) / "session")
         t0 = time.perf_counter()
         outcome = asyncio.run(sup.run())
         run_s = time.perf_counter() - t0
     if outcome.exit_code != 0:
         raise SystemExit(f"runtime benchmark: the supervisor run failed: {outcome.reason}")
-    runtime = StepLog({s: t for t, s, _ in sup.step_times})
-    console.print(f"supervisor run: {len(runtime.ends)} steps, {len(sup.stats.view_steps)} views added, {run_s:.0f} s")
-    bare = bare_replay(sup)
+    return sup, StepLog({s: t for t, s, _ in sup.stats.step_ends}), bare_replay(sup), run_s
+
+
+def pair_figures(sup: TimedSupervisor, runtime: StepLog, bare: StepLog) -> dict[str, float]:
     inside = step_windows(sup.stats.acquisition_windows, runtime.ends)
     outside_steps = [s for s in sorted(runtime.ends) if s not in inside and s - 1 in runtime.ends]
-    rt_out = runtime.durations(outside_steps)
-    bare_out = bare.durations(outside_steps)
+    rt_out, bare_out = runtime.durations(outside_steps), bare.durations(outside_steps)
     all_steps = sorted(runtime.ends)
     rate_in, rate_out, n_in, n_out = acquisition_rates(sup.stats.acquisition_windows, runtime)
+    return {"overhead_ratio": median_rate(rt_out) / median_rate(bare_out),
+            "overhead_ratio_mean_rate": rate(rt_out) / rate(bare_out),
+            "overall_ratio": rate(runtime.durations(all_steps)) / rate(bare.durations(all_steps)),
+            "acquisition_ratio": rate_in / rate_out,
+            "runtime_steps_per_s_outside": median_rate(rt_out), "bare_steps_per_s": median_rate(bare_out),
+            "steps_per_s_during_acquisition": rate_in, "steps_per_s_outside_acquisition": rate_out,
+            "steps_in_acquisition": n_in, "steps_outside_acquisition": n_out}
+
+
+def run(cfg: NbsConfig, console: Console, attribution_steps: int = 0, repeats: int = 3) -> dict:
+    """``repeats`` pairs (runtime run, then its bare replay), alternating; figures are medians over pairs."""
+    pairs = []
+    for r in range(repeats):
+        sup, runtime, bare, run_s = one_pair(cfg)
+        fig = pair_figures(sup, runtime, bare)
+        pairs.append((sup, runtime, fig, run_s))
+        console.print(f"pair {r + 1}/{repeats}: {len(runtime.ends)} steps, {len(sup.stats.view_steps)} views, "
+                      f"{run_s:.0f} s; overhead {fig['overhead_ratio']:.3f}, acquisition {fig['acquisition_ratio']:.3f}")
+    med = {k: statistics.median(p[2][k] for p in pairs) for k in pairs[0][2]}
+    sup, runtime, _, run_s = pairs[-1]
     lat = latencies(sup, runtime)
-    gaussians = [g for _, _, g in sup.step_times]
+    gaussians = [g for _, _, g in sup.stats.step_ends]
     result = {
-        "overhead_ratio": median_rate(rt_out) / median_rate(bare_out),
-        "overhead_ratio_mean_rate": rate(rt_out) / rate(bare_out),
-        "overall_ratio": rate(runtime.durations(all_steps)) / rate(bare.durations(all_steps)),
-        "acquisition_ratio": rate_in / rate_out,
-        "runtime_steps_per_s_outside": median_rate(rt_out), "bare_steps_per_s": median_rate(bare_out),
-        "runtime_steps_per_s_outside_mean": rate(rt_out), "bare_steps_per_s_mean": rate(bare_out),
-        "steps_per_s_during_acquisition": rate_in, "steps_per_s_outside_acquisition": rate_out,
-        "steps_in_acquisition": n_in, "steps_outside_acquisition": n_out,
+        **med, "pairs": [p[2] for p in pairs], "repeats": repeats,
         "acquisition_windows_s": [t1 - t0 for t0, t1, _, _ in sup.stats.acquisition_windows],
-        "selection_s": sup.stats.selection_s, "stage_s": sup.stage_s,
+        "selection_s": sup.stats.selection_s, "stage_s": sup.stats.stage_s,
         "decision_to_trained_s": [x["decision_to_trained_s"] for x in lat],
         "decision_to_trained_median_s": statistics.median([x["decision_to_trained_s"] for x in lat]) if lat else None,
         "latency": lat, "view_steps": sup.stats.view_steps, "steps": cfg.train.steps,
         "image": f"{cfg.camera.width}x{cfg.camera.height}", "camera_fps": cfg.camera.fps,
         "gaussians_start_end": [gaussians[0], gaussians[-1]] if gaussians else None,
         "torch_threads": cfg.splat.torch_threads, "fisher": cfg.fisher.strategy,
-        "supervisor_run_s": run_s, "psnr": sup.metrics.get("psnr"), "initial_psnr": sup.metrics.get("initial_psnr"),
-        "load_avg": list(os.getloadavg()), "selection_nice": selection_nice,
+        "supervisor_run_s": [p[3] for p in pairs], "psnr": [p[0].metrics.get("psnr") for p in pairs],
+        "initial_psnr": sup.metrics.get("initial_psnr"), "load_avg": list(os.getloadavg()),
         "selection_budget_s": cfg.supervisor.budgets.selection_budget_s, "hessian": cfg.fisher.method,
+        "commit": git_commit(),
     }
     if attribution_steps:
         assert sup.trainer is not None
@@ -327,8 +275,7 @@ def main() -> None:
                          "+ camera twin streaming, + arm twin (where the overhead comes from)")
     ap.add_argument("--torch-threads", type=int, default=None, help="override splat.torch_threads (runtime and bare)")
     ap.add_argument("--camera-fps", type=float, default=None, help="override camera.fps (the twin's stream rate)")
-    ap.add_argument("--selection-nice", type=int, default=None, metavar="N",
-                    help="experiment: run the selection in a thread with nice N (not what the supervisor does)")
+    ap.add_argument("--repeats", type=int, default=None, help="runtime/bare pairs, alternating (default 3, quick 2)")
     args = ap.parse_args()
     console = Console()
     if args.quick:
@@ -342,7 +289,7 @@ def main() -> None:
         cfg.splat.torch_threads = args.torch_threads
     if args.camera_fps is not None:
         cfg.camera.fps = args.camera_fps
-    result = run(cfg, console, args.attribution, args.selection_nice)
+    result = run(cfg, console, args.attribution, args.repeats or (2 if args.quick else 3))
     name = args.name or ("runtime_quick" if args.quick else "runtime")
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
     (RESULTS_DIR / f"{name}.json").write_text(json.dumps(result, indent=2, default=_jsonable) + "\n")

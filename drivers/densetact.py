@@ -39,8 +39,8 @@ from nbs_edge.hal.errors import (
     DeviceOperationError,
     NbsEdgeError,
 )
+from nbs_edge.hal.probe import ProbeResult
 from nbs_edge.hal.readings import Provenance, TactileFrame
-from nbs_edge.registry import ProbeResult
 
 log = logging.getLogger(__name__)
 

@@ -40,7 +40,7 @@ from nbs_edge.errors import (
     MissingExtraError,
 )
 from nbs_edge.geometry import PinholeCamera
-from nbs_edge.registry import ProbeResult
+from nbs_edge.hal.probe import ProbeResult
 
 log = logging.getLogger(__name__)
 

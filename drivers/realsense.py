@@ -22,7 +22,7 @@ from nbs_edge.config import CameraConfig, Section, validate_options
 from nbs_edge.drivers.session_camera import CameraSession, SessionCamera
 from nbs_edge.errors import ConfigError, DataError, DeviceInitError, DeviceUnavailableError, MissingExtraError
 from nbs_edge.geometry import PinholeCamera
-from nbs_edge.registry import ProbeResult
+from nbs_edge.hal.probe import ProbeResult
 
 log = logging.getLogger(__name__)
 

@@ -35,8 +35,8 @@ from typing import Any, Literal
 
 from nbs_edge.hal.base import DeviceBase, ReadingBuffer
 from nbs_edge.hal.errors import ConfigError, DeviceUnavailableError, MissingExtraError, ProtocolError
+from nbs_edge.hal.probe import ProbeResult
 from nbs_edge.hal.readings import Provenance, SafetyEvent, SafetyEventKind
-from nbs_edge.registry import ProbeResult
 
 log = logging.getLogger(__name__)
 

@@ -29,6 +29,10 @@ class Section(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
 
+class NoOptions(Section):
+    """``<section>.options`` of a backend that takes none (any key is an error)."""
+
+
 # --------------------------------------------------------------------------- devices
 
 
@@ -41,7 +45,8 @@ class CameraConfig(Section):
     fps: float = Field(30.0, gt=0, description="stream rate (Hz)")
     replay_file: str | None = Field(None, description="MCAP file for the mcap_replay backend")
     calibration_file: str | None = Field(None, description="calibration JSON (device-less testing)")
-    options: dict[str, Any] = Field(default_factory=dict, description="backend-specific options")
+    options: dict[str, Any] = Field(default_factory=dict, description="backend options (validated by the "
+                                    "backend's options model when the config is loaded)")
 
 
 class TactileConfig(Section):
@@ -52,7 +57,7 @@ class TactileConfig(Section):
     fps: float = Field(30.0, gt=0, description="DenseTact capture rate (Hz); file sources are paced at it")
     allow_index_path: bool = Field(False, description="accept /dev/videoN paths (they change between boots)")
     replay_file: str | None = None
-    options: dict[str, Any] = Field(default_factory=dict)
+    options: dict[str, Any] = Field(default_factory=dict, description="backend options")
 
 
 class WorkspaceBox(Section):
@@ -61,7 +66,7 @@ class WorkspaceBox(Section):
 
 
 class ArmConfig(Section):
-    type: str = Field("sim", description="backend: sim, kortex, mcap_replay")
+    type: str = Field("sim", description="backend: sim, kortex, kortex_twin, mcap_replay")
     id: str = Field("arm0", description="device id")
     host: str = Field("127.0.0.1", description="Kortex controller address")
     port: int = Field(10000, gt=0, lt=65536, description="Kortex TCP port (UDP cyclic is port + 1)")
@@ -73,13 +78,12 @@ class ArmConfig(Section):
     max_cartesian_speed_m_s: float = Field(0.25, gt=0, description="refuse Cartesian moves faster than this")
     max_cartesian_accel_m_s2: float = Field(1.0, gt=0, description="refuse Cartesian accelerations above this")
     workspace: WorkspaceBox = Field(default_factory=WorkspaceBox)
-    move_timeout_s: float = Field(30.0, gt=0, description="a move that has not ended by then is stopped")
     request_timeout_s: float = Field(10.0, gt=0, description="Kortex RPC timeout")
     keepalive_period_s: float = Field(0.15, gt=0, description="KeepAlive cadence")
     cyclic_rate_hz: float = Field(100.0, gt=0, description="BaseCyclic feedback rate over UDP")
     replay_file: str | None = None
     replay_pose_tolerance_m: float = Field(0.02, gt=0, description="replay arm: max distance to a recorded pose")
-    options: dict[str, Any] = Field(default_factory=dict)
+    options: dict[str, Any] = Field(default_factory=dict, description="backend options")
 
     def credentials(self) -> tuple[str, str]:
         """(user, password) from config or the environment; ConfigError if neither has them."""
@@ -99,6 +103,7 @@ class SafetyConfig(Section):
     baudrate: int = Field(115200, gt=0)
     heartbeat_period_s: float = Field(0.1, gt=0, description="heartbeat sent to the box every this often")
     heartbeat_timeout_s: float = Field(0.5, gt=0, description="no heartbeat back for this long counts as e-stop")
+    options: dict[str, Any] = Field(default_factory=dict, description="backend options")
 
 
 class HandEyeConfig(Section):
@@ -257,7 +262,8 @@ class TrainConfig(Section):
 
 
 class MonoDepthConfig(Section):
-    type: Literal["fallback", "onnx", "sim"] = "sim"
+    type: Literal["auto", "fallback", "onnx", "sim"] = Field(
+        "auto", description="auto: the twin's simulated model on a twin rig, else fallback; sim needs a twin")
     model_path: str | None = None
     input_size: tuple[int, int] = Field((518, 518), description="model input (width, height)")
     mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
@@ -270,13 +276,13 @@ class MonoDepthConfig(Section):
     pad_value: tuple[float, float, float] = Field((0.485, 0.456, 0.406), description="letterbox fill, RGB 0-1")
     canonical_focal_px: float | None = Field(
         None, gt=0, description="metric models trained at one focal (Metric3D: 1000): depth *= fx_input / this")
-    fallback_inpaint_radius_px: int = Field(5, gt=0, description="fallback: cv2.inpaint radius for holes")
     fallback_sigma_m: float = Field(0.02, gt=0, description="fallback: bilateral filter depth sigma (m)")
     fallback_sigma_px: float = Field(3.0, gt=0, description="fallback: bilateral filter spatial sigma (px)")
 
 
 class MaskConfig(Section):
-    type: Literal["fallback", "sam2", "sim"] = "sim"
+    type: Literal["auto", "fallback", "sam2", "sim"] = Field(
+        "auto", description="auto: the twin's simulated masks on a twin rig, else fallback; sim needs a twin")
     encoder_path: str | None = None
     decoder_path: str | None = None
     points_per_side: int = Field(64, gt=0)
@@ -337,7 +343,6 @@ class FisherConfig(Section):
     variant: Literal["per_channel", "channel_sum"] = "per_channel"
     reduction: Literal["per_parameter", "per_gaussian"] = "per_parameter"
     hutchinson_probes: int = Field(8, gt=0)
-    batch_k: int = Field(1, gt=0, description="views chosen per selection (greedy)")
     method: Literal["auto", "exact", "gram", "hutchinson"] = Field(
         "auto", description="Hessian method: auto = kernel Gram mode if built, Hutchinson on GPU, else exact torch")
 
@@ -367,6 +372,15 @@ class BudgetConfig(Section):
     acquisition_budget_s: float = Field(60.0, gt=0, description="selection + move + capture + priors + add")
 
 
+class PoseCheckConfig(Section):
+    """After every move, the camera's reported pose must equal the arm's measured TCP pose times the
+    hand-eye transform (and the arm must have reached its target) within these tolerances."""
+
+    enabled: bool = True
+    tolerance_m: float = Field(0.02, gt=0, description="max position difference (m)")
+    tolerance_deg: float = Field(2.0, gt=0, description="max rotation difference (degrees)")
+
+
 class SupervisorConfig(Section):
     initial_views: int = Field(6, gt=0)
     select_every: int = Field(300, gt=0, description="training steps between selections")
@@ -377,6 +391,7 @@ class SupervisorConfig(Section):
     shutdown_timeout_s: float = Field(10.0, gt=0, description="bounded time for SIGTERM cleanup")
     heldout_views: int = Field(8, ge=0, description="twins only: held-out views for evaluation (never trained on)")
     out_dir: str = Field("runs", description="sessions are written under this folder")
+    pose_check: PoseCheckConfig = Field(default_factory=PoseCheckConfig)
 
 
 class RecordingConfig(Section):
@@ -426,38 +441,102 @@ def _model_at(model: type[BaseModel], loc: tuple[Any, ...]) -> type[BaseModel] |
     return current
 
 
-def _format_error(err: dict[str, Any], root: type[BaseModel]) -> str:
+def _format_error(err: dict[str, Any], root: type[BaseModel], prefix: str = "",
+                  outer_keys: list[str] | None = None) -> str:
+    """One line per problem: ``dotted.path: message``, with a did-you-mean for unknown keys.
+
+    ``prefix`` is prepended to the path (``camera.options``); ``outer_keys`` are the enclosing
+    section's keys, suggested when no key of ``root`` is close (``camera.options.fsp`` -> ``camera.fps``).
+    """
     loc = tuple(err["loc"])
-    path = ".".join(str(p) for p in loc)
+    path = ".".join([prefix] * bool(prefix) + [str(p) for p in loc])
     if err["type"] == "extra_forbidden":
         owner = _model_at(root, loc[:-1])
         keys = [f.alias or n for n, f in owner.model_fields.items()] if owner else []
         close = difflib.get_close_matches(str(loc[-1]), keys, n=1, cutoff=0.5)
-        hint = f"; did you mean '{close[0]}'?" if close else f"; valid keys: {', '.join(sorted(keys))}"
-        return f"{path}: unknown key{hint}"
+        if close:
+            return f"{path}: unknown key; did you mean '{close[0]}'?"
+        if outer_keys and len(loc) == 1:
+            outer = difflib.get_close_matches(str(loc[-1]), outer_keys, n=1, cutoff=0.5)
+            if outer:
+                section = prefix.rsplit(".", 1)[0]
+                return f"{path}: unknown key; did you mean '{section}.{outer[0]}'?"
+        valid = ", ".join(sorted(keys)) or "none (this backend takes no options)"
+        return f"{path}: unknown key; valid keys: {valid}"
     return f"{path}: {err['msg']} (got {err.get('input')!r})"
 
 
 SectionT = TypeVar("SectionT", bound=BaseModel)
 
 
+def option_errors(model: type[BaseModel], data: dict[str, Any], prefix: str,
+                  outer_keys: list[str] | None = None) -> list[str]:
+    """The problems of ``data`` validated as ``model`` (one line each, dotted from ``prefix``)."""
+    try:
+        model.model_validate(data)
+    except ValidationError as exc:
+        return [_format_error(e, model, prefix, outer_keys) for e in exc.errors()]
+    return []
+
+
 def validate_options(model: type[SectionT], data: dict[str, Any], prefix: str, what: str) -> SectionT:
     """``model`` validated from ``data`` (e.g. a driver's ``camera.options``); ConfigError lists every
     problem as ``prefix.key: message`` under ``invalid <what>``."""
+    lines = option_errors(model, data, prefix)
+    if lines:
+        raise ConfigError(f"invalid {what}\n  " + "\n  ".join(lines))
+    return model.model_validate(data)
+
+
+DEVICE_SECTIONS = ("camera", "tactile", "arm", "safety")
+
+
+def _backend_errors(cfg: NbsConfig) -> list[str]:
+    """Each device section's ``type`` must name a backend and its ``options`` must fit that backend's
+    options model; sim priors need a twin camera (the registry knows which backends are real)."""
+    from nbs_edge import registry
+
+    lines: list[str] = []
+    for kind in DEVICE_SECTIONS:
+        section = getattr(cfg, kind)
+        if section.type == "none":
+            if kind in ("camera", "arm"):
+                lines.append(f"{kind}.type: a run needs a {kind}; 'none' is only for tactile and safety")
+            elif section.options:
+                lines.append(f"{kind}.options: given, but {kind}.type is 'none'")
+            continue
+        try:
+            backend = registry.find_backend(kind, section.type)  # type: ignore[arg-type]
+        except ConfigError as exc:
+            lines.append(str(exc))
+            continue
+        model = registry.options_model(backend)
+        outer = [n for n in type(section).model_fields if n != "options"]
+        lines += option_errors(model, section.options, f"{kind}.options", outer)
     try:
-        return model.model_validate(data)
-    except ValidationError as exc:
-        lines = [f"{prefix}.{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors()]
-        raise ConfigError(f"invalid {what}\n  " + "\n  ".join(lines)) from None
+        camera_real = registry.find_backend("camera", cfg.camera.type).real
+    except ConfigError:
+        camera_real = False
+    if camera_real:
+        for key, value in (("priors.mono_depth.type", cfg.priors.mono_depth.type),
+                           ("priors.masks.type", cfg.priors.masks.type)):
+            if value == "sim":
+                lines.append(f"{key}: 'sim' needs a twin camera, but camera.type = '{cfg.camera.type}' is a real "
+                             "device; use 'auto', 'fallback' or a model ('onnx' / 'sam2')")
+    return lines
 
 
 def parse_config(data: dict[str, Any], source: str = "<config>") -> NbsConfig:
     """Validate a config dict; ConfigError lists every problem with its dotted path."""
     try:
-        return NbsConfig.model_validate(data)
+        cfg = NbsConfig.model_validate(data)
     except ValidationError as exc:
         lines = [_format_error(e, NbsConfig) for e in exc.errors()]
         raise ConfigError(f"{source}: invalid config\n  " + "\n  ".join(lines)) from None
+    lines = _backend_errors(cfg)
+    if lines:
+        raise ConfigError(f"{source}: invalid config\n  " + "\n  ".join(lines))
+    return cfg
 
 
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> NbsConfig:
@@ -493,7 +572,20 @@ def _drop_none(obj: Any) -> Any:
     return obj
 
 
-def config_to_toml(cfg: NbsConfig) -> str:
-    """The effective config as TOML (secrets masked, unset optional values omitted)."""
+def _secret_fields(model: BaseModel, data: dict[str, Any]) -> None:
+    """Drop every SecretStr field from ``data`` (the dump of ``model``), recursively."""
+    for name, value in list(model):
+        key = type(model).model_fields[name].alias or name
+        if isinstance(value, SecretStr):
+            data.pop(key, None)
+        elif isinstance(value, BaseModel) and isinstance(data.get(key), dict):
+            _secret_fields(value, data[key])
+
+
+def config_to_toml(cfg: NbsConfig, secrets: bool = True) -> str:
+    """The effective config as TOML (unset optional values omitted). Secrets print masked, or, with
+    ``secrets=False`` (a run folder's copy), not at all: resume takes them from the environment."""
     data = cfg.model_dump(mode="json", by_alias=True)
+    if not secrets:
+        _secret_fields(cfg, data)
     return tomli_w.dumps(_drop_none(data))

@@ -60,6 +60,10 @@ class MissingTopicsError(DataError):
         super().__init__(f"{path}: missing required topics: {', '.join(self.missing)}")
 
 
+class PoseMismatchError(DataError):
+    """The camera is not where the arm and the hand-eye transform put it (or the arm is not where it was sent)."""
+
+
 class MissingExtraError(DeviceUnavailableError):
     """A vendor SDK is not installed; the message names the extra that provides it."""
 
@@ -81,6 +85,7 @@ __all__ = [
     "MissingTopicsError",
     "NbsEdgeError",
     "NotConnectedError",
+    "PoseMismatchError",
     "ProtocolError",
     "StaleReadingError",
 ]

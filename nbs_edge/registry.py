@@ -4,23 +4,31 @@ This is the only module under ``nbs_edge/`` that names ``drivers`` or ``sims``. 
 provides::
 
     @classmethod
-    def from_config(cls, cfg: NbsConfig, context: dict) -> Self   # context is shared by one device set
+    def from_config(cls, cfg: NbsConfig, context: dict) -> Self   # context is shared by one rig
     @classmethod
     def probe(cls) -> ProbeResult                                   # optional: SDK present, devices found
 
-Sim and replay backends use ``context`` to share one world or one recording between the camera,
-the arm and the tactile sensor of a run.
+and declares a pydantic options model (``Backend.options``, in a module that imports no vendor
+SDK) that the config validates ``<section>.options`` against when it is loaded. Twins share one
+world or one recording between the devices of a rig through ``context``. :func:`build_rig` makes
+the whole :class:`~nbs_edge.hal.rig.Rig`, its ground truth chosen by the camera's backend.
 """
 
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Literal
 
 from nbs_edge.errors import ConfigError, DeviceUnavailableError, MissingExtraError
+from nbs_edge.hal.probe import ProbeResult
+from nbs_edge.hal.rig import Rig
+from nbs_edge.hal.truth import NoTruth
 
 Kind = Literal["camera", "tactile", "arm", "safety"]
+
+NO_OPTIONS = "nbs_edge.config:NoOptions"
+REPLAY_OPTIONS = "nbs_edge.sims.replay_session:ReplayOptions"
 
 
 @dataclass(frozen=True)
@@ -32,33 +40,41 @@ class Backend:
     sdk: str | None = None  # top-level import name of the vendor SDK
     extra: str | None = None  # nbs-edge extra that installs it
     real: bool = False  # a physical-device driver (as opposed to a twin)
-
-
-@dataclass
-class ProbeResult:
-    usable: bool
-    reason: str = ""
-    devices: list[str] = field(default_factory=list)
+    options: str = NO_OPTIONS  # "module:Model" of its ``options`` (no vendor SDK imported there)
 
 
 BACKENDS: list[Backend] = [
-    Backend("camera", "sim", "nbs_edge.sims.devices:SimCamera", "live-rendered RGB-D twin"),
-    Backend("camera", "mcap_replay", "nbs_edge.sims.replay:McapReplayCamera", "RGB-D replay of a recorded session"),
-    Backend("camera", "oakd", "nbs_edge.drivers.oakd:OakDCamera", "Luxonis OAK-D (depthai)", "depthai", "oakd", True),
+    Backend("camera", "sim", "nbs_edge.sims.devices:SimCamera", "live-rendered RGB-D twin",
+            options="nbs_edge.sims.options:SimCameraOptions"),
+    Backend("camera", "mcap_replay", "nbs_edge.sims.replay:McapReplayCamera", "RGB-D replay of a recorded session",
+            options=REPLAY_OPTIONS),
+    Backend("camera", "oakd", "nbs_edge.drivers.oakd:OakDCamera", "Luxonis OAK-D (depthai)", "depthai", "oakd", True,
+            "nbs_edge.drivers.oakd_pipeline:OakDOptions"),
     Backend("camera", "realsense", "nbs_edge.drivers.realsense:RealSenseCamera", "Intel RealSense",
-            "pyrealsense2", "realsense", True),
+            "pyrealsense2", "realsense", True, "nbs_edge.drivers.realsense:RealSenseOptions"),
     Backend("tactile", "sim", "nbs_edge.sims.devices:SimTactile", "DenseTact-like tactile twin"),
-    Backend("tactile", "mcap_replay", "nbs_edge.sims.replay:McapReplayTactile", "tactile replay"),
+    Backend("tactile", "mcap_replay", "nbs_edge.sims.replay:McapReplayTactile", "tactile replay",
+            options=REPLAY_OPTIONS),
     Backend("tactile", "densetact", "nbs_edge.drivers.densetact:DenseTactSensor", "DenseTact USB camera (V4L2)",
             "cv2", None, True),
     Backend("arm", "sim", "nbs_edge.sims.devices:SimArm", "kinematic Gen3 twin"),
-    Backend("arm", "mcap_replay", "nbs_edge.sims.replay:McapReplayArm", "arm replay over recorded poses"),
+    Backend("arm", "mcap_replay", "nbs_edge.sims.replay:McapReplayArm", "arm replay over recorded poses",
+            options=REPLAY_OPTIONS),
     Backend("arm", "kortex", "nbs_edge.drivers.kinova.arm:KortexArm", "Kinova Gen3 over Kortex TCP/UDP",
-            None, None, True),
+            None, None, True, "nbs_edge.drivers.kinova.options:KortexOptions"),
+    Backend("arm", "kortex_twin", "nbs_edge.sims.kortex_twin_backend:KortexTwinArm",
+            "Kortex client on an in-process wire-exact Gen3 twin that moves the sim world",
+            options="nbs_edge.sims.options:KortexTwinOptions"),
     Backend("safety", "sim", "nbs_edge.sims.safety_twin:TwinSafetyIO", "serial driver on a loopback e-stop box twin"),
     Backend("safety", "serial", "nbs_edge.drivers.safety_serial:SerialSafetyIO", "serial e-stop box (pyserial)",
             "serial", None, True),
 ]
+
+# the ground truth of a rig, by camera backend: the world the camera sees (others: NoTruth)
+TRUTHS = {"sim": "nbs_edge.sims.truth:SimTruth", "mcap_replay": "nbs_edge.sims.truth:ReplayTruth"}
+
+# CLI command groups that twins contribute (``nbs-edge sim ...``): name -> "module:typer app"
+COMMAND_GROUPS = {"sim": "nbs_edge.sims.cli:app"}
 
 
 def backends(kind: Kind | None = None) -> list[Backend]:
@@ -69,15 +85,20 @@ def find_backend(kind: Kind, type_: str) -> Backend:
     for b in BACKENDS:
         if b.kind == kind and b.type == type_:
             return b
-    known = ", ".join(sorted(b.type for b in backends(kind)))
+    known = ", ".join(sorted(b.type for b in backends(kind)) + (["none"] if kind in ("tactile", "safety") else []))
     raise ConfigError(f"{kind}.type: unknown backend '{type_}'; known: {known}")
+
+
+def _import_target(target: str) -> Any:
+    module_name, _, name = target.partition(":")
+    return getattr(importlib.import_module(module_name), name)
 
 
 def load_class(backend: Backend) -> type:
     """Import the backend's class; a missing vendor SDK raises MissingExtraError naming the extra."""
-    module_name, _, cls_name = backend.target.partition(":")
+    module_name = backend.target.partition(":")[0]
     try:
-        module = importlib.import_module(module_name)
+        return _import_target(backend.target)
     except ModuleNotFoundError as exc:
         if backend.sdk and exc.name and exc.name.split(".")[0] == backend.sdk:
             raise MissingExtraError(f"{backend.kind} backend '{backend.type}'", backend.sdk,
@@ -86,7 +107,21 @@ def load_class(backend: Backend) -> type:
             raise DeviceUnavailableError(f"{backend.kind} backend '{backend.type}' is not available in this build "
                                          f"({module_name} missing)") from exc
         raise
-    return getattr(module, cls_name)
+
+
+def options_model(backend: Backend) -> type:
+    """The pydantic model of the backend's ``options`` (its module imports no vendor SDK)."""
+    return _import_target(backend.options)
+
+
+def backend_options(kind: Kind, cfg: Any) -> Any:
+    """``cfg.<kind>.options`` validated by its backend's model (ConfigError with dotted paths)."""
+    from nbs_edge.config import validate_options
+
+    section = getattr(cfg, kind)
+    backend = find_backend(kind, section.type)
+    return validate_options(options_model(backend), section.options, f"{kind}.options",
+                            f"{kind} options of backend '{backend.type}'")
 
 
 def create(kind: Kind, cfg: Any, context: dict[str, Any] | None = None) -> Any:
@@ -95,6 +130,27 @@ def create(kind: Kind, cfg: Any, context: dict[str, Any] | None = None) -> Any:
     backend = find_backend(kind, section.type)
     cls = load_class(backend)
     return cls.from_config(cfg, context if context is not None else {})
+
+
+def build_rig(cfg: Any, context: dict[str, Any] | None = None) -> Rig:
+    """Every configured device (unconnected) and the rig's ground truth.
+
+    Config errors and absent SDKs fail here, before anything connects or moves. ``context`` is the
+    dict the twins of one rig share (one sim world, one recording); a fresh one by default.
+    """
+    ctx: dict[str, Any] = {} if context is None else context
+    camera = create("camera", cfg, ctx)
+    arm = create("arm", cfg, ctx)
+    tactile = create("tactile", cfg, ctx) if cfg.tactile.type != "none" else None
+    safety = create("safety", cfg, ctx) if cfg.safety.type != "none" else None
+    target = TRUTHS.get(cfg.camera.type)
+    truth = _import_target(target).from_config(cfg, ctx, camera) if target else NoTruth()
+    return Rig(camera, arm, tactile, safety, truth)
+
+
+def command_groups() -> dict[str, Any]:
+    """The typer apps that twins contribute to the CLI (``nbs-edge sim ...``), by group name."""
+    return {name: _import_target(target) for name, target in COMMAND_GROUPS.items()}
 
 
 def probe(backend: Backend) -> ProbeResult:
@@ -114,21 +170,5 @@ def probe(backend: Backend) -> ProbeResult:
         return ProbeResult(False, f"probe failed: {type(exc).__name__}: {exc}")
 
 
-# runtime support of twins (prior-simulator truth, held-out views): by camera type
-_SUPPORT = {"sim": "nbs_edge.sims.runtime_support:SimSupport",
-            "mcap_replay": "nbs_edge.sims.runtime_support:ReplaySupport"}
-
-
-def runtime_support(cfg: Any, context: dict[str, Any]) -> Any | None:
-    """The twin's runtime support for ``cfg.camera.type``, or None for real devices."""
-    target = _SUPPORT.get(cfg.camera.type)
-    if target is None:
-        return None
-    module_name, _, cls_name = target.partition(":")
-    return getattr(importlib.import_module(module_name), cls_name).from_config(cfg, context)
-
-
-def sim_tool(name: str) -> Any:
-    """A twin-side module (``nbs_edge.sims.<name>``) for the CLI's sim tools (capture, Kortex twin server)."""
-    return importlib.import_module(f"nbs_edge.sims.{name}")
-
+__all__ = ["BACKENDS", "Backend", "Kind", "ProbeResult", "backend_options", "backends", "build_rig",
+           "command_groups", "create", "find_backend", "load_class", "options_model", "probe"]

@@ -10,61 +10,44 @@ from __future__ import annotations
 
 import bisect
 import threading
-from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from nbs_edge.errors import ConfigError
+from pydantic import Field, field_validator
+
+from nbs_edge.config import Section, validate_options
 from nbs_edge.recording import SessionReader
 
 CONTEXT_KEY = "mcap_replay"
 
 
-@dataclass(frozen=True)
-class ReplayOptions:
-    """Pacing and fault injection of a replay twin (``<section>.options`` in the config).
+class ReplayOptions(Section):
+    """Pacing and fault injection of a replay twin (``<section>.options`` of an ``mcap_replay`` backend)."""
 
-    speed: recorded time runs this many times faster than the monotonic clock.
-    as_fast_as_possible: no pacing; every ``read`` delivers the next recorded reading (tests).
-    loop: start over at the end of the recording (else reads time out there).
-    drop_every_n: drop recorded readings n, 2n, 3n, ... (0: none).
-    latency_s: each reading arrives this much later than its recorded schedule.
-    disconnect_after_s: after this long connected, reads fail with DeviceOperationError.
-    freeze_feedback_after_s: arm only: feedback stops updating after this long (0: from the start).
-    joint_tolerance_rad: arm only: max per-joint distance of move_joints to a recorded configuration.
-    move_speed_m_s: arm only: paced moves take distance / speed (None: arm.max_cartesian_speed_m_s).
-    source_id: the recorded device id to replay (None: the configured device id).
-    """
+    speed: float = Field(1.0, gt=0, le=1000, description="recorded time runs this many times faster than the clock")
+    as_fast_as_possible: bool = Field(False, description="no pacing; every read delivers the next reading (tests)")
+    loop: bool = Field(True, description="start over at the end of the recording (else reads time out there)")
+    drop_every_n: int = Field(0, ge=0, description="drop recorded readings n, 2n, 3n, ... (0: none; 1 is refused)")
+    latency_s: float = Field(0.0, ge=0, le=60, description="each reading arrives this much later than scheduled")
+    disconnect_after_s: float | None = Field(None, gt=0, description="after this long connected, reads fail")
+    freeze_feedback_after_s: float | None = Field(
+        None, ge=0, description="arm only: feedback stops updating after this long (0: from the start)")
+    joint_tolerance_rad: float = Field(0.05, gt=0, description="arm only: max per-joint distance of move_joints "
+                                       "to a recorded configuration")
+    move_speed_m_s: float | None = Field(None, gt=0, description="arm only: paced moves take distance / speed "
+                                         "(None: arm.max_cartesian_speed_m_s)")
+    source_id: str | None = Field(None, description="the recorded device id to replay (None: the configured id)")
 
-    speed: float = 1.0
-    as_fast_as_possible: bool = False
-    loop: bool = True
-    drop_every_n: int = 0
-    latency_s: float = 0.0
-    disconnect_after_s: float | None = None
-    freeze_feedback_after_s: float | None = None
-    joint_tolerance_rad: float = 0.05
-    move_speed_m_s: float | None = None
-    source_id: str | None = None
-
-    def __post_init__(self) -> None:
-        if not self.speed > 0:
-            raise ConfigError(f"replay speed must be > 0, got {self.speed}")
-        if self.drop_every_n < 0 or self.drop_every_n == 1:
-            raise ConfigError(f"drop_every_n must be 0 (off) or >= 2, got {self.drop_every_n}")
-        if self.latency_s < 0:
-            raise ConfigError(f"latency_s must be >= 0, got {self.latency_s}")
+    @field_validator("drop_every_n")
+    @classmethod
+    def _not_one(cls, v: int) -> int:
+        if v == 1:
+            raise ValueError("must be 0 (off) or >= 2 (1 would drop every reading)")
+        return v
 
     @classmethod
     def from_options(cls, options: dict[str, Any], where: str) -> ReplayOptions:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(options) - known)
-        if unknown:
-            raise ConfigError(f"{where}: unknown replay option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-        try:
-            return cls(**options)
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"{where}: {exc}") from None
+        return validate_options(cls, options, where, "replay options")
 
     def dropped(self, index: int) -> bool:
         """Whether recorded reading ``index`` (0-based, counting every reading delivered) is dropped."""

@@ -23,7 +23,7 @@ from nbs_edge.drivers.safety_serial import (
     parse_line,
 )
 from nbs_edge.hal.errors import ProtocolError
-from nbs_edge.registry import ProbeResult
+from nbs_edge.hal.probe import ProbeResult
 
 log = logging.getLogger(__name__)
 

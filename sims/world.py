@@ -1,19 +1,22 @@
 """SimWorld: the one simulated cell shared by the sim devices of a run (registry ``context["sim_world"]``).
 
 It holds the scene, its renderer and the sensor models, and the arm's current TCP pose (the
-SimArm writes it, the SimCamera and SimTactile render from it). Frames are deterministic: the
+SimArm writes it, or the Kortex twin's arm supplies it as a pose source; the SimCamera and
+SimTactile render from it). Frames are deterministic: the
 noise of frame ``seq`` is drawn from ``(scene.seed, seq)``, so a capture can be reproduced live.
 """
 
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from nbs_edge.config import NbsConfig
+from nbs_edge.errors import DataError
 from nbs_edge.geometry import PinholeCamera, inverse, look_at
 from nbs_edge.hal.readings import Provenance, RgbdFrame
 from nbs_edge.sims.renderer import Renderer, RenderResult, check_pose
@@ -79,6 +82,7 @@ class SimWorld:
                                        "sim.tactile.T_tcp_sensor")
         self._lock = threading.RLock()
         self._T_base_tcp = start_camera_pose(self.scene) @ inverse(self.T_tcp_camera)
+        self._pose_source: Callable[[], np.ndarray] | None = None
         self._cache_key: bytes | None = None
         self._cache: RenderResult | None = None
 
@@ -95,12 +99,23 @@ class SimWorld:
     @property
     def T_base_tcp(self) -> np.ndarray:
         with self._lock:
+            if self._pose_source is not None:
+                return check_pose(self._pose_source(), "pose source T_base_tcp").copy()
             return self._T_base_tcp.copy()
 
     def set_tcp_pose(self, T_base_tcp: np.ndarray) -> None:
         T = check_pose(T_base_tcp, "T_base_tcp")
         with self._lock:
+            if self._pose_source is not None:
+                raise DataError("sim world: the TCP pose follows an attached arm; it cannot also be set")
             self._T_base_tcp = T.copy()
+
+    def follow(self, pose_source: Callable[[], np.ndarray] | None) -> None:
+        """Take the TCP pose [4, 4] from ``pose_source()`` (an arm twin's live pose); None detaches."""
+        with self._lock:
+            if pose_source is None and self._pose_source is not None:
+                self._T_base_tcp = check_pose(self._pose_source(), "pose source T_base_tcp").copy()
+            self._pose_source = pose_source
 
     @property
     def T_base_camera(self) -> np.ndarray:

@@ -7,12 +7,9 @@ on abort or lost connection (the arm is then reported DISCONNECTED: the controll
 its connection inactivity timeout). The TCP tool frame is Kortex's tool frame; with no tool
 configured that is assumed to be ``end_effector_link`` (unconfirmed, GEN3.md).
 
-``arm.options``: ``start_twin`` (bool) starts a :class:`~nbs_edge.sims.kortex_server.KortexTwinServer`
-in a background thread on ``arm.host``/``arm.port`` for mock-hardware runs (``twin_port``
-overrides the port, 0 = ephemeral);
-``cyclic`` (bool, default true); ``io_thread`` (bool, default true: the client runs on its own event
-loop in a thread, so keep-alive and feedback survive a busy application loop);
-``connection_inactivity_ms`` / ``session_inactivity_ms``.
+``arm.options``: :class:`~nbs_edge.drivers.kinova.options.KortexOptions` (cyclic feedback, client
+I/O thread, inactivity timeouts). Credentials come from the config or the environment
+(``ArmConfig.credentials``); this module holds none.
 """
 
 from __future__ import annotations
@@ -20,20 +17,22 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import logging
-import secrets
 import time
 from typing import Any
 
 import numpy as np
 
+from nbs_edge.config import validate_options
 from nbs_edge.drivers.kinova import units
 from nbs_edge.drivers.kinova.client import KortexArmFault, KortexClient, KortexConnectionLost
 from nbs_edge.drivers.kinova.codec import UID
 from nbs_edge.drivers.kinova.io_thread import IoThread
 from nbs_edge.drivers.kinova.limits import MotionLimits
+from nbs_edge.drivers.kinova.options import KortexOptions
 from nbs_edge.drivers.kinova.proto import pb
-from nbs_edge.errors import ArmFaultError, ConfigError, DeviceOperationError
+from nbs_edge.errors import ArmFaultError, DeviceOperationError
 from nbs_edge.hal.base import DeviceBase, ReadingBuffer
+from nbs_edge.hal.probe import ProbeResult
 from nbs_edge.hal.readings import ArmMode, ArmState, Provenance
 
 log = logging.getLogger("nbs_edge.drivers.kinova")
@@ -47,18 +46,16 @@ class KortexArm(DeviceBase):
 
     kind = "arm"
 
-    def __init__(self, arm_cfg: Any, kinematics: Any | None = None) -> None:
+    def __init__(self, arm_cfg: Any, kinematics: Any | None = None, options: KortexOptions | None = None) -> None:
         super().__init__(arm_cfg.id)
         self.cfg = arm_cfg
         self._kin = kinematics
-        opts = dict(arm_cfg.options)
-        self._start_twin = bool(opts.get("start_twin", False))
-        self._twin_port = int(opts.get("twin_port", arm_cfg.port))  # 0: ephemeral
-        self._io_thread = IoThread(f"kortex-io-{arm_cfg.id}") if opts.get("io_thread", True) else None
-        self._cyclic = bool(opts.get("cyclic", True))
-        self._conn_ms = int(opts.get("connection_inactivity_ms", 2000))
-        self._session_ms = int(opts.get("session_inactivity_ms", 60000))
-        self._twin: Any = None
+        opts = options if options is not None else validate_options(KortexOptions, arm_cfg.options, "arm.options",
+                                                                     "Kortex options")
+        self._io_thread = IoThread(f"kortex-io-{arm_cfg.id}") if opts.io_thread else None
+        self._cyclic = opts.cyclic
+        self._conn_ms = opts.connection_inactivity_ms
+        self._session_ms = opts.session_inactivity_ms
         self.client: KortexClient | None = None
         self._buffer: ReadingBuffer[ArmState] = ReadingBuffer(self.device_id)
         self._seq = 0
@@ -76,9 +73,7 @@ class KortexArm(DeviceBase):
         return cls(cfg.arm, kin)
 
     @classmethod
-    def probe(cls) -> Any:
-        from nbs_edge.registry import ProbeResult
-
+    def probe(cls) -> ProbeResult:
         return ProbeResult(True, "pure-Python Kortex client (no SDK); set arm.host to the controller")
 
     @property
@@ -94,24 +89,14 @@ class KortexArm(DeviceBase):
             self._kin = Gen3Kinematics()
         return self._kin
 
+    async def _endpoint(self) -> tuple[str, int, str, str]:
+        """(host, port, user, password) of the controller."""
+        user, password = self.cfg.credentials()
+        return self.cfg.host, self.cfg.port, user, password
+
     async def _open(self) -> None:
         cfg = self.cfg
-        try:
-            user, password = cfg.credentials()
-        except ConfigError:
-            if not self._start_twin:
-                raise
-            # an in-process twin needs no configured secret: a throwaway pair for this run only
-            user, password = "nbs-" + secrets.token_hex(4), secrets.token_urlsafe(16)
-        host, port = cfg.host, cfg.port
-        if self._start_twin:
-            from nbs_edge.sims.kortex_server import KortexTwinThread
-            from nbs_edge.sims.kortex_twin_arm import TwinArm
-
-            self._twin = KortexTwinThread(host=host, port=self._twin_port, username=user,
-                                          password=password, arm=TwinArm(self._kinematics()))
-            server = await asyncio.to_thread(self._twin.start)
-            port = server.port
+        host, port, user, password = await self._endpoint()
         self._buffer.bind(asyncio.get_running_loop())
         limits = MotionLimits.from_arm_config(cfg, self._kinematics())
         self._disconnected = False
@@ -155,9 +140,6 @@ class KortexArm(DeviceBase):
                 self.client = None
         if self._io_thread is not None:
             await asyncio.to_thread(self._io_thread.stop)
-        if self._twin is not None:
-            await asyncio.to_thread(self._twin.stop)
-            self._twin = None
 
     def _on_disconnect(self, exc: Exception) -> None:
         self._disconnected = True

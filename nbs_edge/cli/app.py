@@ -6,6 +6,7 @@ import importlib
 
 import typer
 
+from nbs_edge import registry
 from nbs_edge.errors import NbsEdgeError
 
 app = typer.Typer(name="nbs-edge", help="Next Best Sense edge runtime.", no_args_is_help=True,
@@ -16,7 +17,6 @@ _GROUPS: list[tuple[str, str | None]] = [
     ("nbs_edge.cli.config_cmd", "config"),
     ("nbs_edge.cli.devices_cmd", None),
     ("nbs_edge.cli.record_cmd", "record"),
-    ("nbs_edge.cli.sim_cmd", "sim"),
     ("nbs_edge.cli.plan_cmd", "plan"),
     ("nbs_edge.cli.run_cmd", None),
 ]
@@ -34,6 +34,8 @@ def _attach() -> None:
             module.register(app)
         else:
             app.add_typer(module.app, name=group)
+    for group, sub in registry.command_groups().items():  # what the twins contribute (nbs-edge sim ...)
+        app.add_typer(sub, name=group)
 
 
 _attach()

@@ -15,6 +15,7 @@ from rich.table import Table
 
 from nbs_edge.config import NbsConfig, load_config
 from nbs_edge.errors import ConfigError, NbsEdgeError
+from nbs_edge.supervisor.session import SessionPaths, newest_session, read_state
 
 
 def build_config(config: Path | None, mock: bool, scene: str | None, replay: Path | None,
@@ -54,11 +55,34 @@ def summary_table(out: Path, metrics: dict[str, Any]) -> Table:
     return t
 
 
+def session_folder(out: Path | None, runs_dir: Path | None, cfg: NbsConfig) -> tuple[Path, bool]:
+    """(the run's session folder, whether to resume it).
+
+    ``--runs-dir`` (systemd): the newest session under it if it is unfinished (resumed), else a new
+    one named by the start time; ``--out``: exactly that folder; else a new one under ``supervisor.out_dir``.
+    """
+    stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    if out is not None:
+        return out, False
+    if runs_dir is None:
+        return Path(cfg.supervisor.out_dir) / stamp, False
+    newest = newest_session(runs_dir)
+    if newest is not None and not read_state(SessionPaths(newest)).get("finished", False):
+        return newest, True
+    folder = runs_dir / stamp
+    k = 1
+    while folder.exists():  # two starts within one second
+        folder, k = runs_dir / f"{stamp}-{k}", k + 1
+    return folder, False
+
+
 def run(config: Path | None = typer.Option(None, "--config", "-c", help="TOML config"),
         mock: bool = typer.Option(False, "--mock", help="sim twins on the default scene"),
         scene: str | None = typer.Option(None, "--scene", help="sim scene name (with --mock)"),
         replay: Path | None = typer.Option(None, "--replay", help="replay twins over a recorded capture (MCAP)"),
         out: Path | None = typer.Option(None, "--out", help="session folder (default: <supervisor.out_dir>/<time>)"),
+        runs_dir: Path | None = typer.Option(None, "--runs-dir", help="a new session folder under DIR for each "
+                                             "start, or the newest one resumed if it is unfinished (systemd)"),
         resume: Path | None = typer.Option(None, "--resume", help="continue the killed run in this session folder"),
         steps: int | None = typer.Option(None, "--steps", help="override train.steps"),
         quiet: bool = typer.Option(False, "--quiet", help="no progress display")) -> None:
@@ -67,16 +91,25 @@ def run(config: Path | None = typer.Option(None, "--config", "-c", help="TOML co
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
+        if out is not None and runs_dir is not None:
+            raise ConfigError("--out and --runs-dir are exclusive")
         if resume is not None:
-            cfg = load_config(resume / "config.toml")
-            out_dir = resume
+            state = read_state(SessionPaths(resume))  # ConfigError: not a session folder
+            out_dir, resuming = resume, True
         else:
             cfg = build_config(config, mock, scene, replay, steps)
-            out_dir = out or Path(cfg.supervisor.out_dir) / dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+            out_dir, resuming = session_folder(out, runs_dir, cfg)
+            state = read_state(SessionPaths(out_dir)) if resuming else {}
+        if resuming:
+            if state.get("finished", False):
+                typer.echo(f"{out_dir}: this session finished (step {state.get('step')}, "
+                           f"{len(state.get('views', []))} views); nothing to resume")
+                raise typer.Exit(0)
+            cfg = load_config(out_dir / "config.toml")
     except NbsEdgeError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
-    sup = Supervisor(cfg, out_dir, resume=resume is not None, progress=not quiet)
+    sup = Supervisor(cfg, out_dir, resume=resuming, progress=not quiet)
     outcome = asyncio.run(sup.run())
     console = Console()
     if sup.metrics:

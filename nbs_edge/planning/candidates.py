@@ -33,6 +33,7 @@ class CandidatePose:
     feasible: bool
     reason: str  # "ok", "ik: ...", "clearance: <frame or camera> ..."
     move_time_s: float | None = None  # max_j |q_j - q_current_j| / max speed_j, when q_current was given
+    pool_index: int | None = None  # index in a fixed candidate pool (replayed captures), else None
 
 
 def sample_camera_poses(center, planning: PlanningConfig, n: int, rng: np.random.Generator) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Automatic masks: the interface and what every generator shares (ordering, NMS, factory).
+"""Automatic masks: the interface and the factory (shared operations: mask_ops.py).
 
 A generator returns masks ``[M, H, W]`` bool in alignment order: where masks overlap, the later
 one wins. Generators here sort by decreasing area, so small detailed masks win over the large
@@ -13,6 +13,7 @@ import numpy as np
 
 from nbs_edge.config import MaskConfig
 from nbs_edge.errors import ConfigError
+from nbs_edge.priors.mask_ops import mask_iou, mask_nms, order_by_area
 from nbs_edge.priors.views import PriorView
 
 
@@ -25,53 +26,21 @@ class MaskGenerator(Protocol):
         ...
 
 
-def order_by_area(masks: np.ndarray, min_area: int = 0) -> np.ndarray:
-    """Masks [M, H, W] with those below ``min_area`` pixels dropped, sorted by decreasing area."""
-    areas = masks.reshape(masks.shape[0], -1).sum(axis=1)
-    keep = np.flatnonzero(areas >= max(min_area, 1))
-    keep = keep[np.argsort(-areas[keep], kind="stable")]
-    return masks[keep]
-
-
-def mask_iou(masks: np.ndarray) -> np.ndarray:
-    """Pairwise IoU [N, N] of masks [N, h, w] (bool), by one matrix product."""
-    a = masks.reshape(masks.shape[0], -1).astype(np.float32)
-    inter = a @ a.T
-    area = a.sum(axis=1)
-    union = area[:, None] + area[None, :] - inter
-    return np.where(union > 0, inter / np.maximum(union, 1.0), 0.0)
-
-
-def mask_nms(masks: np.ndarray, scores: np.ndarray, iou_thresh: float) -> np.ndarray:
-    """Greedy mask NMS: indices of kept masks [K], best score first.
-
-    masks: [N, h, w] bool (a low-resolution copy is enough); scores: [N].
-    A mask is dropped when its IoU with an already kept, better-scored mask exceeds ``iou_thresh``.
-    """
-    order = np.argsort(-np.asarray(scores), kind="stable")
-    if order.size == 0:
-        return order
-    iou = mask_iou(masks[order])
-    suppressed = np.zeros(order.size, bool)
-    keep = []
-    for i in range(order.size):
-        if suppressed[i]:
-            continue
-        keep.append(i)
-        suppressed |= iou[i] > iou_thresh
-    return order[np.asarray(keep, dtype=np.intp)]
-
-
-def make_mask_generator(cfg: MaskConfig, plugin: MaskGenerator | None = None) -> MaskGenerator:
-    """The configured generator: ``sam2`` (ONNX files), ``fallback`` (no model), ``sim`` (plug-in)."""
+def make_mask_generator(cfg: MaskConfig, twin: MaskGenerator | None = None) -> MaskGenerator:
+    """The configured generator: ``sam2`` (ONNX files), ``fallback`` (no model), ``sim`` (the twin's
+    simulated masks), ``auto`` (the twin's when there is one, else fallback)."""
     if cfg.type == "sam2":
         from nbs_edge.priors.sam2_onnx import Sam2AutoMaskGenerator
 
         return Sam2AutoMaskGenerator(cfg)
-    if cfg.type == "fallback":
+    if cfg.type == "fallback" or (cfg.type == "auto" and twin is None):
         from nbs_edge.priors.masks_fallback import GraphSegmentMasks
 
         return GraphSegmentMasks(cfg)
-    if plugin is None:
-        raise ConfigError("priors.masks.type = 'sim' needs the simulator's MaskGenerator plug-in (none given)")
-    return plugin
+    if twin is None:
+        raise ConfigError("priors.masks.type = 'sim': only a twin rig simulates masks (camera.type 'sim', or a "
+                          "replayed capture with /gt topics); use 'auto', 'fallback' or 'sam2'")
+    return twin
+
+
+__all__ = ["MaskGenerator", "make_mask_generator", "mask_iou", "mask_nms", "order_by_area"]

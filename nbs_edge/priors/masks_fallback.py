@@ -19,7 +19,7 @@ from skimage.measure import label as connected_components
 from skimage.segmentation import felzenszwalb
 
 from nbs_edge.config import MaskConfig
-from nbs_edge.priors.masks import order_by_area
+from nbs_edge.priors.mask_ops import order_by_area
 from nbs_edge.priors.views import PriorView
 
 

@@ -173,14 +173,16 @@ def fill_and_smooth(depth: np.ndarray, sigma_m: float, sigma_px: float) -> np.nd
     return cv2.bilateralFilter(filled, d, float(sigma_m), float(sigma_px))
 
 
-def make_mono_depth(cfg: MonoDepthConfig, plugin: MonoDepth | None = None) -> MonoDepth:
-    """The configured monocular depth: ``onnx``, ``fallback``, or ``sim`` (pass the plug-in)."""
+def make_mono_depth(cfg: MonoDepthConfig, twin: MonoDepth | None = None) -> MonoDepth:
+    """The configured monocular depth: ``onnx``, ``fallback``, ``sim`` (the twin's simulated model),
+    ``auto`` (the twin's when there is one, else fallback)."""
     if cfg.type == "onnx":
         return OnnxMonoDepth(cfg)
-    if cfg.type == "fallback":
+    if cfg.type == "fallback" or (cfg.type == "auto" and twin is None):
         return FallbackMonoDepth(cfg)
-    if plugin is None:
+    if twin is None:
         from nbs_edge.errors import ConfigError
 
-        raise ConfigError("priors.mono_depth.type = 'sim' needs the simulator's MonoDepth plug-in (none given)")
-    return plugin
+        raise ConfigError("priors.mono_depth.type = 'sim': only a twin rig simulates monocular depth (camera.type "
+                          "'sim', or a replayed capture with /gt topics); use 'auto', 'fallback' or 'onnx'")
+    return twin

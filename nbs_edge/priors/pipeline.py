@@ -4,8 +4,9 @@ rgb + sensor depth + pose -> monocular depth -> automatic masks -> object mask (
 first view, propagated afterwards) -> global and per-mask alignment -> normals, with a report and
 stage timings. ``lift`` turns the initial views' aligned depth into initial Gaussians.
 
-Backends come from config (``onnx`` / ``sam2`` / ``fallback``) or, for ``sim``, as plug-ins:
-any object with the MonoDepth / MaskGenerator / ObjectMasker methods (the sims' simulators).
+Backends come from config (``onnx`` / ``sam2`` / ``fallback``) or, for ``sim`` (and ``auto`` on a
+twin rig), are the twin's simulated models: objects with the MonoDepth / MaskGenerator /
+ObjectMasker methods that a rig's ground truth provides.
 """
 
 from __future__ import annotations
@@ -24,7 +25,6 @@ from nbs_edge.priors.masks import MaskGenerator, make_mask_generator
 from nbs_edge.priors.mono_depth import MonoDepth, make_mono_depth
 from nbs_edge.priors.normals import normals_from_depth
 from nbs_edge.priors.object_mask import ObjectMaskTracker
-from nbs_edge.priors.plugins import adapt_masks, adapt_mono, adapt_object
 from nbs_edge.priors.views import PriorView
 
 
@@ -105,17 +105,16 @@ class PriorPipeline:
     def from_config(
         cls,
         cfg: PriorsConfig,
-        mono_plugin: MonoDepth | None = None,
-        mask_plugin: MaskGenerator | None = None,
-        object_plugin: ObjectMasker | None = None,
+        twin_mono: MonoDepth | None = None,
+        twin_masks: MaskGenerator | None = None,
+        twin_object: ObjectMasker | None = None,
     ) -> PriorPipeline:
-        """Backends from ``cfg``; ``sim`` types take the given plug-ins (adapted when they take
-        ``(rgb, truth)``, see plugins.py). Models are opened (and checked) here, so a bad model file
-        fails at start-up."""
-        mono = make_mono_depth(cfg.mono_depth, adapt_mono(mono_plugin) if mono_plugin is not None else None)
-        masks = make_mask_generator(cfg.masks, adapt_masks(mask_plugin) if mask_plugin is not None else None)
-        if object_plugin is not None:
-            obj: ObjectMasker = adapt_object(object_plugin)
+        """Backends from ``cfg``; ``sim`` (and ``auto``, when given) take the twin's models. Models are
+        opened (and checked) here, so a bad model file fails at start-up."""
+        mono = make_mono_depth(cfg.mono_depth, twin_mono)
+        masks = make_mask_generator(cfg.masks, twin_masks)
+        if twin_object is not None and masks is twin_masks:
+            obj: ObjectMasker = twin_object
         else:
             sam = getattr(masks, "model", None) if cfg.masks.type == "sam2" else None
             obj = ObjectMaskTracker(cfg.masks, sam=sam)

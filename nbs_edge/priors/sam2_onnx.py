@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 
 from nbs_edge.config import MaskConfig
-from nbs_edge.priors.masks import mask_nms, order_by_area
+from nbs_edge.priors.mask_ops import mask_nms, order_by_area
 from nbs_edge.priors.onnx_model import TensorSpec, check_signature, describe, open_session
 from nbs_edge.priors.views import PriorView
 

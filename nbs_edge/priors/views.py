@@ -19,7 +19,7 @@ class PriorView:
     camera: PinholeCamera      # intrinsics of rgb and depth (registered)
     T_world_camera: np.ndarray # [4, 4] float64 camera pose, OpenCV camera frame
     view_id: a label used in error messages and reports
-    extras: free-form data a plug-in may need (a sim passes its ground truth here)
+    seq, t_device_ns: provenance of the source frame (a twin's prior models find its truth by them)
     """
 
     rgb: np.ndarray
@@ -27,7 +27,8 @@ class PriorView:
     camera: PinholeCamera
     T_world_camera: np.ndarray = field(default_factory=lambda: np.eye(4))
     view_id: int | str = 0
-    extras: dict = field(default_factory=dict)
+    seq: int | None = None
+    t_device_ns: int | None = None
 
     def __post_init__(self) -> None:
         h, w = self.camera.height, self.camera.width

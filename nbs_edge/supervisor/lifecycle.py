@@ -3,7 +3,9 @@
 ``run_main(main, cleanup, timeout_s)`` runs the supervisor's main coroutine. SIGINT/SIGTERM cancel
 it and run the cleanup steps in order (stop the arm, checkpoint, close the recording, close the
 other devices) within a bounded time, then exit 0. A critical failure runs the same cleanup and
-exits non-zero with one clear log line; systemd restarts the service.
+exits non-zero with one clear log line; systemd restarts the service. A configuration error
+found only at run time (a backend's options, a model file) exits 2 like one found at load, so
+systemd's ``RestartPreventExitStatus=2`` ends a restart loop that cannot succeed.
 """
 
 from __future__ import annotations
@@ -15,10 +17,13 @@ from collections.abc import Awaitable, Callable, Coroutine
 from dataclasses import dataclass
 from typing import Any
 
+from nbs_edge.errors import ConfigError
+
 log = logging.getLogger("nbs_edge.supervisor")
 
 EXIT_OK = 0
 EXIT_CRITICAL = 1
+EXIT_CONFIG = 2
 EXIT_SIGNAL_TIMEOUT = 3
 
 
@@ -81,6 +86,9 @@ async def run_main(main: Coroutine[Any, Any, Any], cleanup: list[CleanupStep], t
             outcome = Outcome(EXIT_OK, f"stopped by {got_signal[0]}", signal=got_signal[0])
         else:
             outcome = Outcome(EXIT_CRITICAL, "cancelled")
+    except ConfigError as exc:
+        log.error("configuration error: %s", exc)
+        outcome = Outcome(EXIT_CONFIG, f"{type(exc).__name__}: {exc}", error=exc)
     except Exception as exc:  # noqa: BLE001 - crash-only: log one clear line, clean up, exit non-zero
         log.error("critical failure: %s: %s", type(exc).__name__, exc)
         outcome = Outcome(EXIT_CRITICAL, f"{type(exc).__name__}: {exc}", error=exc)

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from nbs_edge.errors import DataError
+from nbs_edge.errors import ConfigError, DataError
 from nbs_edge.hal.readings import RgbdFrame
 from nbs_edge.recording import SessionReader, SessionWriter
 from nbs_edge.splat.views import TrainingView
@@ -91,9 +91,27 @@ def write_state(paths: SessionPaths, state: dict[str, Any]) -> None:
 
 
 def read_state(paths: SessionPaths) -> dict[str, Any]:
+    """state.json of a session; ConfigError when ``paths.root`` is not a session folder (a wrong
+    ``--resume`` argument), DataError when the file is damaged."""
+    if not paths.root.is_dir():
+        raise ConfigError(f"{paths.root}: no such session folder")
     if not paths.state.is_file():
-        raise DataError(f"{paths.root}: not a session folder (no state.json)")
-    return json.loads(paths.state.read_text())
+        raise ConfigError(f"{paths.root}: not a session folder (no state.json)")
+    try:
+        state = json.loads(paths.state.read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise DataError(f"{paths.state}: damaged state file: {exc}") from None
+    if not isinstance(state, dict):
+        raise DataError(f"{paths.state}: damaged state file: not a JSON object")
+    return state
+
+
+def newest_session(runs_dir: Path) -> Path | None:
+    """The most recently started session folder (one with a state.json) under ``runs_dir``, if any."""
+    if not runs_dir.is_dir():
+        return None
+    found = [p for p in runs_dir.iterdir() if (p / "state.json").is_file()]
+    return max(found, key=lambda p: ((p / "state.json").stat().st_mtime_ns, p.name)) if found else None
 
 
 def record_view(writer: SessionWriter, frame: RgbdFrame, view: TrainingView, camera_id: str, step: int,

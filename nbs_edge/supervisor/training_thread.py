@@ -4,6 +4,11 @@ The thread repeatedly calls ``step_fn`` (one optimisation step). Work that must 
 step (adding a view, snapshotting the model for selection, checkpointing) is queued with
 :meth:`TrainingThread.call_between_steps`, which the thread runs between two steps and whose
 result the caller awaits. Steps/s is measured over a sliding window of step end times.
+
+``await wait_for_step(n)`` wakes when the thread has done step ``n`` (or is held below it by
+``max_steps``, or has ended): the thread signals the event loop after each step, no polling.
+``step_age_s()`` says how long the step in progress has been running (the health task's watchdog).
+Thread counts are the entry point's business (``Supervisor.run``), not this class's.
 """
 
 from __future__ import annotations
@@ -18,8 +23,6 @@ import time
 from collections.abc import Callable
 from typing import Any, TypeVar
 
-import torch
-
 log = logging.getLogger("nbs_edge.supervisor.training")
 T = TypeVar("T")
 
@@ -27,12 +30,11 @@ T = TypeVar("T")
 class TrainingThread:
     """Runs ``step_fn`` until ``max_steps`` or :meth:`stop`; exceptions end the thread and are re-raised by :meth:`join`."""
 
-    def __init__(self, step_fn: Callable[[], dict[str, float]], max_steps: int, torch_threads: int = 2,
-                 start_step: int = 0, on_step: Callable[[int, dict[str, float]], None] | None = None) -> None:
+    def __init__(self, step_fn: Callable[[], Any], max_steps: int, start_step: int = 0,
+                 on_step: Callable[[int, Any], None] | None = None) -> None:
         self._step_fn = step_fn
         self.max_steps = max_steps
         self.step = start_step
-        self._torch_threads = torch_threads
         self._on_step = on_step
         self._calls: queue.SimpleQueue[tuple[Callable[[], Any], concurrent.futures.Future[Any]]] = queue.SimpleQueue()
         self._stop = threading.Event()
@@ -41,8 +43,11 @@ class TrainingThread:
         self._thread = threading.Thread(target=self._run, name="nbs-train", daemon=True)
         self._error: BaseException | None = None
         self._step_ends: collections.deque[float] = collections.deque(maxlen=50)
-        self.last_metrics: dict[str, float] = {}
+        self.last_metrics: Any = None
         self.done = threading.Event()
+        self._step_started: float | None = None  # perf_counter at the start of the step in progress
+        self._waiters: list[tuple[int, asyncio.Future[None], asyncio.AbstractEventLoop]] = []
+        self._waiters_lock = threading.Lock()
 
     # -- control ------------------------------------------------------------------
     def start(self) -> None:
@@ -67,6 +72,7 @@ class TrainingThread:
         """Train up to this step, then idle (queued calls still run) until raised again."""
         self.max_steps = max_steps
         self._wake.set()
+        self._notify_waiters()
 
     def join(self, timeout: float | None = None) -> None:
         self._thread.join(timeout)
@@ -80,6 +86,36 @@ class TrainingThread:
     @property
     def error(self) -> BaseException | None:
         return self._error
+
+    def step_age_s(self) -> float:
+        """Seconds the step in progress has been running (0 between steps)."""
+        started = self._step_started
+        return 0.0 if started is None else time.perf_counter() - started
+
+    # -- waiting for a step (event loop side) ---------------------------------------
+    async def wait_for_step(self, step: int) -> None:
+        """Return once ``self.step >= min(step, max_steps)`` or the thread has ended (see :attr:`error`)."""
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[None] = loop.create_future()
+        with self._waiters_lock:
+            self._waiters.append((step, fut, loop))
+        self._notify_waiters()
+        try:
+            await fut
+        finally:
+            with self._waiters_lock:
+                self._waiters = [w for w in self._waiters if w[1] is not fut]
+
+    def _reached(self, step: int) -> bool:
+        return self.step >= min(step, self.max_steps) or self.done.is_set() or not self._thread.is_alive() and \
+            self._thread.ident is not None
+
+    def _notify_waiters(self) -> None:
+        """Resolve every waiter whose step is reached (from any thread)."""
+        with self._waiters_lock:
+            ready = [(f, loop) for s, f, loop in self._waiters if self._reached(s)]
+        for fut, loop in ready:
+            loop.call_soon_threadsafe(_resolve, fut)
 
     def steps_per_s(self, window_s: float | None = None) -> float:
         """Median-free rate over the recent window of step end times."""
@@ -124,7 +160,6 @@ class TrainingThread:
                     fut.set_exception(exc)
 
     def _run(self) -> None:
-        torch.set_num_threads(self._torch_threads)
         try:
             while not self._stop.is_set():
                 self._drain_calls()
@@ -132,15 +167,26 @@ class TrainingThread:
                     self._wake.wait(0.05)
                     self._wake.clear()
                     continue
+                self._step_started = time.perf_counter()
                 metrics = self._step_fn()
+                self._step_started = None
                 self.step += 1
                 self.last_metrics = metrics
                 self._step_ends.append(time.perf_counter())
                 if self._on_step is not None:
                     self._on_step(self.step, metrics)
+                if self._waiters:
+                    self._notify_waiters()
         except BaseException as exc:  # noqa: BLE001 - re-raised by join() in the supervisor
             self._error = exc
             log.exception("training thread died at step %d", self.step)
         finally:
+            self._step_started = None
             self._drain_calls()
             self.done.set()
+            self._notify_waiters()
+
+
+def _resolve(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)

@@ -9,8 +9,8 @@ import torch
 
 from nbs_edge.geometry import inverse
 from nbs_edge.hal.readings import RgbdFrame
+from nbs_edge.hal.truth import GroundTruth
 from nbs_edge.priors.pipeline import PriorPipeline, ViewPriors
-from nbs_edge.priors.plugins import TRUTH_KEY
 from nbs_edge.priors.views import PriorView
 from nbs_edge.splat.types import RasterCamera
 from nbs_edge.splat.views import TrainingView
@@ -22,11 +22,11 @@ def raster_camera(camera: Any, T_world_camera: np.ndarray) -> RasterCamera:
                         torch.as_tensor(camera.K, dtype=torch.float32), camera.width, camera.height)
 
 
-def prior_view(frame: RgbdFrame, index: int, support: Any | None) -> PriorView:
-    """The priors' input for a frame; twins add their truth for the prior simulators."""
-    extras = {TRUTH_KEY: support.truth_for(frame)} if support is not None else {}
+def prior_view(frame: RgbdFrame, index: int) -> PriorView:
+    """The priors' input for a frame at its (checked) pose; its provenance lets a twin find the truth."""
     T = frame.T_base_camera if frame.T_base_camera is not None else np.eye(4)
-    return PriorView(frame.color, frame.depth, frame.intrinsics, T, index, extras)
+    p = frame.provenance
+    return PriorView(frame.color, frame.depth, frame.intrinsics, T, index, seq=p.seq, t_device_ns=p.t_device_ns)
 
 
 def training_view(frame: RgbdFrame, priors: ViewPriors, name: str) -> TrainingView:
@@ -36,11 +36,12 @@ def training_view(frame: RgbdFrame, priors: ViewPriors, name: str) -> TrainingVi
                         depth=priors.depth, mono_depth=priors.depth_global, object_mask=obj, name=name)
 
 
-def process_frame(pipeline: PriorPipeline, frame: RgbdFrame, index: int, support: Any | None,
+def process_frame(pipeline: PriorPipeline, frame: RgbdFrame, index: int, truth: GroundTruth,
                   first: bool) -> tuple[PriorView, ViewPriors]:
-    """Run every prior on one frame; the first view starts the object track from a point prompt."""
-    pv = prior_view(frame, index, support)
+    """Run every prior on one frame; the first view starts the object track from a point prompt
+    (a twin's click on the object; on a real rig the image centre)."""
+    pv = prior_view(frame, index)
     prompt = None
     if first:
-        prompt = support.object_prompt(frame) if support is not None else (frame.intrinsics.cx, frame.intrinsics.cy)
+        prompt = truth.object_prompt(frame) if truth.available else (frame.intrinsics.cx, frame.intrinsics.cy)
     return pv, pipeline.process(pv, object_prompt=prompt)

@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import os
-import threading
-
 import pytest
 
-from bench.runtime import StepLog, _niced, acquisition_rates, median_rate, rate, step_windows
+from bench.runtime import StepLog, acquisition_rates, median_rate, rate, step_windows
 
 
 def _log(period_outside: float, period_inside: float, window: tuple[float, float]) -> StepLog:
@@ -40,14 +37,3 @@ def test_rates_of_step_durations():
     assert d == pytest.approx([0.1, 0.2, 0.1])
     assert rate(d) == pytest.approx(3 / 0.4)
     assert median_rate(d) == pytest.approx(10.0)
-
-
-def test_niced_runs_in_a_lower_priority_thread():
-    def probe() -> tuple[int, int]:
-        return threading.get_native_id(), os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
-
-    tid, nice = _niced(5, probe)
-    assert tid != threading.get_native_id()
-    assert nice == 5  # setpriority sets the absolute nice value of that thread only
-    with pytest.raises(ValueError, match="boom"):
-        _niced(1, lambda: (_ for _ in ()).throw(ValueError("boom")))

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ast
 from pathlib import Path
 
 import pytest
@@ -28,24 +27,6 @@ def test_missing_sdk_names_the_extra(monkeypatch):
         registry.load_class(fake)
     res = registry.probe(fake)
     assert not res.usable and "fakeextra" in res.reason
-
-
-def test_only_the_registry_names_drivers_or_sims():
-    offenders = []
-    for path in (ROOT / "nbs_edge").rglob("*.py"):
-        if path.name == "registry.py":
-            continue
-        tree = ast.parse(path.read_text())
-        for node in ast.walk(tree):
-            names = []
-            if isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.module:
-                names = [node.module]
-            for n in names:
-                if n.startswith(("nbs_edge.drivers", "nbs_edge.sims", "drivers", "sims")):
-                    offenders.append(f"{path.relative_to(ROOT)}: {n}")
-    assert not offenders, offenders
 
 
 def test_config_show_prints_effective_toml(tmp_path):

@@ -33,7 +33,7 @@ def test_disk_full_stops_arm_and_keeps_recording_readable(tmp_path, monkeypatch)
 
         sup.arm.stop = stop
 
-    sup = Supervisor(cfg, tmp_path / "s", progress=False, on_devices=hook)
+    sup = Supervisor(cfg, tmp_path / "s", progress=False, on_rig=hook)
     outcome = asyncio.run(sup.run())
     assert outcome.exit_code != 0
     assert "No space left on device" in outcome.reason

@@ -14,7 +14,7 @@ from tests.hil.conftest import tiny_config
 
 
 def run(cfg, out, hook=None):
-    sup = Supervisor(cfg, out, progress=False, on_devices=hook)
+    sup = Supervisor(cfg, out, progress=False, on_rig=hook)
     return sup, asyncio.run(sup.run())
 
 
@@ -93,7 +93,8 @@ def test_camera_that_stops_delivering_ends_the_run_cleanly(tmp_path):
 
 
 def test_absent_device_fails_before_anything_moves(tmp_path):
-    cfg = tiny_config(camera={"type": "oakd", "serial": "NOPE"})
+    cfg = tiny_config(camera={"type": "oakd", "serial": "NOPE"},
+                      priors={"mono_depth": {"type": "auto"}, "masks": {"type": "auto"}})
     sup, out = run(cfg, tmp_path / "s")
     assert out.exit_code != 0
     assert "depthai" in out.reason or "oakd" in out.reason.lower() or "not found" in out.reason

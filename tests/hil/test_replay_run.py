@@ -12,11 +12,11 @@ from tests.hil.conftest import tiny_config
 
 
 def test_replay_run_uses_recorded_poses(tmp_path):
-    from nbs_edge import registry
+    from nbs_edge.sims.capture import write_capture
 
     capture = tmp_path / "capture.mcap"
     base = tiny_config()
-    registry.sim_tool("capture").write_capture(base, capture, n_views=10, n_eval=3, progress=False)
+    write_capture(base, capture, n_views=10, n_eval=3, progress=False)
     cfg = tiny_config(camera={"type": "mcap_replay", "replay_file": str(capture), "options": {"as_fast_as_possible": True}},
                       arm={"type": "mcap_replay", "replay_file": str(capture)},
                       train={"steps": 60}, supervisor={"select_every": 20, "views_to_add": 2})

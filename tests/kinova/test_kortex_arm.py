@@ -8,36 +8,43 @@ import numpy as np
 import pytest
 
 from nbs_edge import registry
-from nbs_edge.config import ArmConfig, load_config
+from nbs_edge.config import ArmConfig, load_config, parse_config
 from nbs_edge.drivers.kinova.arm import KortexArm
 from nbs_edge.errors import ArmFaultError, DeviceOperationError
 from nbs_edge.hal import Arm, ArmMode
 from nbs_edge.sims.kortex_server import KortexTwinServer, TwinFaults
+from nbs_edge.sims.kortex_twin_backend import KortexTwinArm
 from nbs_edge.sims.kortex_twin_arm import HOME_DEG, TwinArm
 from tests.kinova.conftest import PASSWORD, USER, run
 
 HOME = np.radians(HOME_DEG)
 
 
-def test_registry_builds_it_from_the_example_config(kin, monkeypatch):
+def test_registry_builds_the_twin_backend_from_the_example_config_and_it_moves_the_world(kin, monkeypatch):
     monkeypatch.delenv("NBS_KORTEX_USERNAME", raising=False)
     monkeypatch.delenv("NBS_KORTEX_PASSWORD", raising=False)
     cfg = load_config("examples/sim-kortex.toml")
     cfg.arm.options["twin_port"] = 0  # ephemeral for the test
-    cls = registry.load_class(registry.find_backend("arm", "kortex"))
-    assert cls is KortexArm
-    arm = cls.from_config(cfg, {"gen3_kinematics": kin})
+    cls = registry.load_class(registry.find_backend("arm", "kortex_twin"))
+    assert issubclass(cls, KortexArm)  # the real client, on a twin
+    context = {"gen3_kinematics": kin}
+    arm = cls.from_config(cfg, context)
+    world = context["sim_world"]
 
     async def scenario():
         async with arm:
             assert isinstance(arm, Arm) and arm.dof == 7
             s = await arm.read(2.0)
-            assert np.allclose(np.cos(s.joint_positions - HOME), 1.0, atol=1e-6)
-            assert np.allclose(s.T_base_tcp[:3, 3], kin.fk(HOME)[0, :3, 3], atol=1e-5)
+            assert np.allclose(s.T_base_tcp, world.T_base_tcp, atol=1e-5)  # the world follows the twin's joints
+            start = world.T_base_camera.copy()
             target = s.joint_positions + np.array([0.1, -0.1, 0.1, 0.1, 0.1, 0.1, 0.1])
             after = await arm.move_joints(target, timeout=10.0)
             assert np.allclose(np.cos(after.joint_positions - target), 1.0, atol=1e-6)
             assert after.mode == ArmMode.IDLE
+            assert np.allclose(world.T_base_tcp, kin.fk(target)[0], atol=1e-5)
+            assert np.allclose(world.T_base_camera, after.T_base_tcp @ np.asarray(cfg.hand_eye.T_tcp_camera),
+                               atol=1e-4)
+            assert np.linalg.norm(world.T_base_camera[:3, 3] - start[:3, 3]) > 0.02  # the camera moved with it
             T = after.T_base_tcp.copy()
             T[2, 3] -= 0.03
             after = await arm.move_to_pose(T, timeout=10.0)
@@ -95,10 +102,9 @@ def test_lost_connection_mid_move_reports_disconnected(kin):
 def test_blocked_application_loop_does_not_silence_the_session(kin, io_thread):
     """CPU work blocking the app's loop mid-move: with the I/O thread keep-alive goes on and the move
     ends; without it the controller (twin in its own thread) hears nothing and stops the move."""
-    cfg = ArmConfig(type="kortex", id="gen3", host="127.0.0.1", port=10000, username=USER, password=PASSWORD,
-                    options={"start_twin": True, "twin_port": 0, "connection_inactivity_ms": 600,
-                             "io_thread": io_thread})
-    arm = KortexArm(cfg, kin)
+    cfg = parse_config({"arm": {"type": "kortex_twin", "id": "gen3", "username": USER, "password": PASSWORD,
+                                "options": {"twin_port": 0, "connection_inactivity_ms": 600, "io_thread": io_thread}}})
+    arm = KortexTwinArm.from_config(cfg, {"gen3_kinematics": kin})
 
     async def scenario():
         async with arm:

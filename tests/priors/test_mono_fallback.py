@@ -37,7 +37,8 @@ def test_noise_is_smoothed_but_the_object_edge_is_kept():
     assert np.percentile(np.abs(out - v.depth)[r["object"]], 95) < 0.01
 
 
-def test_factory_builds_fallback_and_requires_a_plugin_for_sim():
+def test_factory_builds_fallback_and_requires_a_twin_for_sim():
     assert isinstance(make_mono_depth(MonoDepthConfig(type="fallback")), FallbackMonoDepth)
-    with pytest.raises(ConfigError, match="plug-in"):
+    assert isinstance(make_mono_depth(MonoDepthConfig(type="auto")), FallbackMonoDepth)
+    with pytest.raises(ConfigError, match="only a twin rig simulates monocular depth"):
         make_mono_depth(MonoDepthConfig(type="sim"))

@@ -1,4 +1,4 @@
-"""The per-view prior pipeline end to end: fallback backends, ONNX backends, (rgb, truth) plug-ins."""
+"""The per-view prior pipeline end to end: fallback backends, ONNX backends, a twin's prior models."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ from nbs_edge.config import PriorsConfig
 from nbs_edge.errors import ConfigError, DataError
 from nbs_edge.priors import PriorPipeline, PriorView
 from nbs_edge.priors.onnx_model import ModelFileError
-from nbs_edge.priors.plugins import TruthMaskGenerator, TruthMonoDepth, adapt_masks, adapt_mono
+from nbs_edge.priors.masks_fallback import GraphSegmentMasks
+from nbs_edge.priors.mono_depth import FallbackMonoDepth
 
 AZ = [0, 60, 120, 180, 240, 300]
 
@@ -28,7 +29,7 @@ def capture(noise_m: float = 0.002, holes: float = 0.05):
         v, r = sphere_view(cam, az, view_id=i)
         d = v.depth + rng.normal(0, noise_m, v.depth.shape).astype(np.float32)
         d[(rng.random(d.shape) < holes) | (v.depth == 0)] = 0
-        out.append((PriorView(v.rgb, d.clip(0), cam, v.T_world_camera, view_id=i, extras={"truth": r}), r))
+        out.append((PriorView(v.rgb, d.clip(0), cam, v.T_world_camera, view_id=i, seq=100 + i), r))
     return out
 
 
@@ -60,46 +61,62 @@ def test_frame_without_sensor_depth_reuses_the_last_global_fit():
     assert p.report.no_sensor_depth and p.report.global_source == "previous"
 
 
-class FakeSimMono:
-    """Mimics the sims' SimMonoDepth signature: predict(rgb, truth) -> relative inverse depth."""
+class TwinMono:
+    """A twin's mono-depth model (the MonoDepth Protocol): finds each view's truth by its frame ``seq``."""
 
-    def __init__(self):
-        self.rng = np.random.default_rng(3)
+    output_kind = "relative_inverse"
 
-    def predict(self, rgb, truth):
+    def __init__(self, truths):
+        self.truths = truths
+
+    def predict(self, view):
+        truth = self.truths[view.seq]
         z = np.where(truth["depth"] > 0, truth["depth"], 10.0)
         D = np.where(truth["instances"] == 2, 1.2 * z + 0.03, 0.9 * z - 0.02)  # per-segment affine errors
         inv = 1.0 / D
         return (inv / inv.max()).astype(np.float32)
 
 
-class FakeSimMasks:
-    def generate(self, rgb, truth):
-        return [truth["instances"] == 1, truth["instances"] == 2]
+class TwinMasks:
+    """A twin's masks (MaskGenerator) and object track (ObjectMasker)."""
 
-    def point_prompt(self, truth, uv):
-        return truth["object"]
+    def __init__(self, truths):
+        self.truths = truths
 
-    def object_mask(self, truth):
-        return truth["object"]
+    def generate(self, view):
+        t = self.truths[view.seq]
+        return np.stack([t["instances"] == 1, t["instances"] == 2])
+
+    def start(self, view, uv):
+        return self.truths[view.seq]["object"]
+
+    def track(self, view):
+        return self.truths[view.seq]["object"]
 
 
-def test_plugins_with_rgb_truth_signatures_are_adapted_and_per_mask_beats_global():
-    assert isinstance(adapt_mono(FakeSimMono()), TruthMonoDepth)
-    assert isinstance(adapt_masks(FakeSimMasks()), TruthMaskGenerator)
-    cfg = PriorsConfig()  # types default to "sim"
-    with pytest.raises(ConfigError, match="plug-in"):
-        PriorPipeline.from_config(cfg)
-    pipe = PriorPipeline.from_config(cfg, FakeSimMono(), FakeSimMasks(), FakeSimMasks())
-    for i, (v, r) in enumerate(capture()):
+def test_a_twins_prior_models_are_used_and_per_mask_beats_global():
+    views = capture()
+    truths = {v.seq: r for v, r in views}
+    cfg = PriorsConfig()  # types default to "auto": the twin's models when there are any
+    pipe = PriorPipeline.from_config(cfg, TwinMono(truths), TwinMasks(truths), TwinMasks(truths))
+    assert isinstance(pipe.mono, TwinMono) and isinstance(pipe.masks, TwinMasks)
+    for i, (v, r) in enumerate(views):
         p = pipe.process(v, (1.0, 1.0) if i == 0 else None)
         gt = r["depth"] > 0
         err_mask = np.abs(p.depth - r["depth"])[gt].mean()
         err_global = np.abs(p.depth_global - r["depth"])[gt].mean()
         assert err_mask < 0.5 * err_global, (err_mask, err_global)
         assert p.report.conversion == "inverse_fitted" and p.report.object == "fitted"
-    with pytest.raises(DataError, match="extras"):
-        pipe.process(PriorView(v.rgb, v.depth, v.camera, v.T_world_camera))
+        assert (p.object_mask == r["object"]).all()  # the twin's object track, not the fallback tracker
+
+
+def test_auto_without_a_twin_falls_back_and_sim_without_one_is_a_config_error():
+    pipe = PriorPipeline.from_config(PriorsConfig())
+    assert isinstance(pipe.mono, FallbackMonoDepth) and isinstance(pipe.masks, GraphSegmentMasks)
+    for section, other in (("mono_depth", "masks"), ("masks", "mono_depth")):
+        cfg = PriorsConfig.model_validate({section: {"type": "sim"}, other: {"type": "fallback"}})
+        with pytest.raises(ConfigError, match=f"priors.{section}.type = 'sim': only a twin rig"):
+            PriorPipeline.from_config(cfg)
 
 
 def test_bad_model_file_fails_at_construction_not_on_the_first_frame(tmp_path):

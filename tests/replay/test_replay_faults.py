@@ -141,12 +141,12 @@ def test_runtime_freeze_and_unfreeze(capture):
 
 
 def test_bad_options_are_config_errors():
-    with pytest.raises(ConfigError, match="camera.options: unknown replay option.*dorp_every_n"):
+    with pytest.raises(ConfigError, match="camera.options.dorp_every_n: unknown key; did you mean 'drop_every_n'"):
         ReplayOptions.from_options({"dorp_every_n": 3}, "camera.options")
-    with pytest.raises(ConfigError, match="speed"):
+    with pytest.raises(ConfigError, match="camera.options.speed"):
         ReplayOptions.from_options({"speed": 0}, "camera.options")
-    with pytest.raises(ConfigError, match="drop_every_n"):
-        ReplayOptions(drop_every_n=1)
+    with pytest.raises(ConfigError, match="camera.options.drop_every_n: .*0 \\(off\\) or >= 2"):
+        ReplayOptions.from_options({"drop_every_n": 1}, "camera.options")
 
 
 def test_a_failing_recording_surfaces_in_read_instead_of_a_silent_stall(capture, monkeypatch):

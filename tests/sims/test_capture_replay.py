@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from nbs_edge.cli.sim_cmd import app
 from nbs_edge.errors import DataError
 from nbs_edge.recording import topics
 from nbs_edge.recording.reader import SessionReader
 from nbs_edge.sims.capture import default_capture, view_truth_from_capture, write_capture
+from nbs_edge.sims.cli import app
 from nbs_edge.sims.devices import SimArm, SimWorld
 from nbs_edge.sims.replay import McapReplayArm, McapReplayCamera
 from nbs_edge.sims.sensors import SimMaskGenerator, SimMonoDepth

@@ -93,7 +93,7 @@ def test_errors_end_the_thread_and_surface_in_join():
     assert fut.result(timeout=1) == 42
 
 
-def test_torch_threads_set_in_worker():
+def test_the_thread_keeps_the_entry_points_thread_count():
     import torch
 
     seen = {}
@@ -104,10 +104,42 @@ def test_torch_threads_set_in_worker():
         return {}
 
     before = torch.get_num_threads()
-    tt = TrainingThread(step, max_steps=1, torch_threads=1)
-    tt.start()
-    tt.done.wait(0.5)
-    tt.stop()
-    tt.join(5)
-    torch.set_num_threads(before)  # the setting is process-wide
+    torch.set_num_threads(1)  # what an entry point (Supervisor.run) does
+    try:
+        tt = TrainingThread(step, max_steps=1)
+        tt.start()
+        tt.done.wait(0.5)
+        tt.stop()
+        tt.join(5)
+    finally:
+        torch.set_num_threads(before)  # the setting is process-wide
     assert seen == {"threads": 1, "name": "nbs-train"}
+
+
+def test_wait_for_step_wakes_on_the_step_the_cap_and_the_end():
+    import asyncio
+
+    gate = threading.Event()
+
+    def step():
+        gate.wait(5)
+        return {}
+
+    async def scenario():
+        tt = TrainingThread(step, max_steps=10)
+        tt.start()
+        waiter = asyncio.ensure_future(tt.wait_for_step(3))
+        await asyncio.sleep(0.05)
+        assert not waiter.done() and tt.step == 0  # blocked inside step 1: no wake-up yet
+        assert tt.step_age_s() > 0.03  # the health task sees the step in progress
+        gate.set()
+        await asyncio.wait_for(waiter, 5)
+        assert tt.step >= 3
+        tt.set_max_steps(tt.step)  # held at the cap: a wait beyond it returns at once
+        await asyncio.wait_for(tt.wait_for_step(1000), 5)
+        tt.stop()
+        await asyncio.to_thread(tt.join, 5)
+        await asyncio.wait_for(tt.wait_for_step(10**6), 5)  # ended: returns, never hangs
+        assert tt.step_age_s() == 0.0
+
+    asyncio.run(scenario())

@@ -83,3 +83,4 @@ CAMERAS = ([("oakd_host_sync", _oakd)] if _have("depthai") else []) + (
     [("realsense_software", _realsense)] if _have("pyrealsense2") else [])
 TACTILES = [("densetact_file", _densetact)]
 SAFETY = [("safety_loop", _safety_loop), ("safety_twin", _safety_twin)]
+COVERS = {"camera": {"oakd", "realsense"}, "tactile": {"densetact"}, "safety": {"serial", "sim"}}  # the registry backends (kind -> types) these entries implement

@@ -31,3 +31,4 @@ ARMS = [
     ("mcap_replay_fast", lambda: McapReplayArm.open(_capture(), as_fast_as_possible=True)),
     ("mcap_replay_paced", lambda: McapReplayArm.open(_capture(), speed=1.0, move_speed_m_s=5.0)),
 ]
+COVERS = {"camera": {"mcap_replay"}, "tactile": {"mcap_replay"}, "arm": {"mcap_replay"}}  # the registry backends (kind -> types) these entries implement

@@ -34,3 +34,4 @@ ARMS = [
     ("sim_instant", lambda: SimArm.from_config(_cfg(False), _context())),
     ("sim_realtime", lambda: SimArm.from_config(_cfg(True), _context())),
 ]
+COVERS = {"camera": {"sim"}, "tactile": {"sim"}, "arm": {"sim"}}  # the registry backends (kind -> types) these entries implement

@@ -1,5 +1,5 @@
-"""The run's report folder: metrics.json and PNG figures (training curves, views on the sphere,
-uncertainty maps, renders against ground truth)."""
+"""Figures of a run (PNG): training curves, views on the sphere, image grids (renders against ground
+truth, uncertainty maps); and metrics.json writing."""
 
 from __future__ import annotations
 

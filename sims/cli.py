@@ -1,4 +1,6 @@
-"""`nbs-edge sim ...`: synthetic scenes and posed captures (more sim commands attach to ``app``)."""
+"""`nbs-edge sim ...`: synthetic scenes, posed captures and the Kortex twin server.
+
+The twins contribute this command group to the CLI (``registry.COMMAND_GROUPS``)."""
 
 from __future__ import annotations
 
@@ -6,7 +8,6 @@ from pathlib import Path
 
 import typer
 
-from nbs_edge import registry
 from nbs_edge.config import load_config
 from nbs_edge.errors import ConfigError, NbsEdgeError
 
@@ -38,8 +39,11 @@ def capture(
         width, height = parse_size(size)
         cfg = load_config(config, {"camera": {"width": width, "height": height}})
         # unknown names fail here, listing the known ones
-        registry.sim_tool("scenes").build_scene(scene, seed, cfg.scene.object_center)
-        summary = registry.sim_tool("capture").write_capture(cfg, out, views, eval_views, scene=scene, seed=seed,
+        from nbs_edge.sims.capture import write_capture
+        from nbs_edge.sims.scenes import build_scene
+
+        build_scene(scene, seed, cfg.scene.object_center)
+        summary = write_capture(cfg, out, views, eval_views, scene=scene, seed=seed,
                                                              progress=not quiet, preview=preview)
     except NbsEdgeError as exc:
         typer.echo(f"error: {exc}", err=True)
@@ -51,10 +55,12 @@ def capture(
 @app.command("scenes")
 def scenes() -> None:
     """List the built-in scenes."""
-    for name in registry.sim_tool("scenes").known_scenes():
+    from nbs_edge.sims.scenes import known_scenes
+
+    for name in known_scenes():
         typer.echo(name)
 
 
-from nbs_edge.cli.sim_kortex_cmd import register as _register_kortex  # noqa: E402
+from nbs_edge.sims.cli_kortex import register as _register_kortex  # noqa: E402
 
 _register_kortex(app)

@@ -20,9 +20,7 @@ def kortex_server(
     twin accepts any non-empty user and password (it warns)."""
     import os
 
-    from nbs_edge import registry
-
-    KortexTwinServer = registry.sim_tool("kortex_server").KortexTwinServer  # noqa: N806
+    from nbs_edge.sims.kortex_server import KortexTwinServer
 
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(asctime)s %(message)s")
 

@@ -7,7 +7,7 @@ import json
 import numpy as np
 from PIL import Image
 
-from nbs_edge.supervisor.report import (
+from nbs_edge.supervisor.figures import (
     plot_image_grid,
     plot_training_curves,
     plot_views_on_sphere,
