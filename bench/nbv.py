@@ -42,6 +42,7 @@ from rich.progress import Progress  # noqa: E402
 from bench.common import RESULTS_DIR, set_threads  # noqa: E402
 from bench.nbv_setup import Sizes, Trial, build_trial, candidate_pose  # noqa: E402
 from nbs_edge.splat.metrics import evaluate  # noqa: E402
+from nbs_edge.splat.threads import apply_thread_config  # noqa: E402
 from nbs_edge.splat.trainer import Trainer  # noqa: E402
 from nbs_edge.supervisor.selection_stage import Selector  # noqa: E402
 
@@ -59,6 +60,7 @@ def run_method(trial: Trial, method: str, seed: int) -> dict:
     cfg = trial.cfg.model_copy(deep=True)
     cfg.fisher.strategy = method  # type: ignore[assignment]
     sizes = trial.sizes
+    apply_thread_config(cfg.splat)
     trainer = Trainer(trial.initial_model(), list(trial.initial), cfg.train, cfg.splat, seed=seed)
     selector = Selector(cfg, None, seed=seed)  # type: ignore[arg-type]  # candidates come from the pool, not the planner
     taken: set[int] = set()

@@ -41,6 +41,7 @@ from bench.common import RESULTS_DIR  # noqa: E402
 from nbs_edge.cli.run_cmd import build_config  # noqa: E402
 from nbs_edge.config import NbsConfig, parse_config  # noqa: E402
 from nbs_edge.splat.model import Gaussians  # noqa: E402
+from nbs_edge.splat.threads import apply_thread_config  # noqa: E402
 from nbs_edge.splat.trainer import Trainer  # noqa: E402
 from nbs_edge.supervisor.runtime import Supervisor  # noqa: E402
 
@@ -342,6 +343,7 @@ def main() -> None:
         cfg.splat.torch_threads = args.torch_threads
     if args.camera_fps is not None:
         cfg.camera.fps = args.camera_fps
+    apply_thread_config(cfg.splat)  # the bare baseline's threads (the training thread sets its own)
     result = run(cfg, console, args.attribution, args.selection_nice)
     name = args.name or ("runtime_quick" if args.quick else "runtime")
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)

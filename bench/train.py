@@ -100,6 +100,7 @@ WARMUP_STEPS = 30  # SH degree reaches 3 at step 30 (sh_increase_every=10)
 def run_case(n: int, backend: str, steps: int, threads: int, scene, warmup: int = WARMUP_STEPS) -> dict:
     """``threads``: torch intra-op threads of the trainer (the kernel's come from NBS_RASTER_THREADS)."""
     gt, views = scene
+    torch.set_num_threads(threads)  # this entry point's choice; the trainer's kernel calls use raster_threads
     trainer = make_trainer(gt, views, backend, threads)
     reset_peak_rss()
     sizes: list[int] = []

@@ -18,27 +18,19 @@ same ``GramStats`` from the same arguments and plugs in behind ``hessian.exact_h
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 from torch import Tensor
 
 from nbs_edge.errors import DataError
 from nbs_edge.splat.binning import TileBins
 from nbs_edge.splat.reference import ALPHA_MAX, ALPHA_MIN, T_STOP, tile_pixel_centres
+from nbs_edge.splat.types import GramStats
+
+__all__ = ["VARIANTS", "GramStats", "gram_torch"]
 
 VARIANTS = ("per_channel", "channel_sum")
 CHUNK_ELEMENTS = 1 << 20  # bound on tiles * longest tile * 256 per chunk
 TILE_PIXELS = 256
-
-
-@dataclass
-class GramStats:
-    """s-space Grams of one view (see module docstring)."""
-
-    rgb: Tensor  # [N, 6, 6]
-    depth: Tensor  # [N, 7, 7]
-    w2: Tensor  # [N]
 
 
 def _chunks(tiles: Tensor, lengths: list[int], bound: int) -> list[tuple[Tensor, int]]:

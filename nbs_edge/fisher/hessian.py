@@ -11,7 +11,7 @@ Methods (``compute_hessian(method=...)``), all returning ``ViewHessian``:
   the per-Gaussian projection Jacobian ds/dtheta in closed form (``fisher.jacobian``; the batched
   autograd ``projection_jacobian`` is kept as its test reference): H = diag(J^T G J). Exact, pure torch.
 - ``gram``: the same with the compiled kernel's Gram mode (``nbs_edge.splat.kernel.gram_kernel``, same
-  signature as ``gram_torch``); ``GramUnavailableError`` until it is built.
+  signature as ``gram_torch``); ``GramUnavailableError`` when the kernel is not built.
 - ``hutchinson``: E[(J^T eps)^2] = diag(J^T J) over S Rademacher probes through any differentiable
   ``rasterize`` backend (gsplat on a GPU); ``estimate=True`` on the result.
 """
@@ -19,25 +19,25 @@ Methods (``compute_hessian(method=...)``), all returning ``ViewHessian``:
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from torch import Tensor
 
 from nbs_edge.errors import DataError, NbsEdgeError
-from nbs_edge.fisher.gram import VARIANTS, GramStats, gram_torch
+from nbs_edge.fisher.gram import VARIANTS, gram_torch
 from nbs_edge.fisher.jacobian import analytic_projection_jacobian, projection_jacobian_cm
 from nbs_edge.fisher.params import GEOMETRY_WIDTH, GaussianParams, layout
-from nbs_edge.splat.binning import bin_gaussians
-from nbs_edge.splat.project import Projection, project_gaussians
-from nbs_edge.splat.types import RasterCamera
+from nbs_edge.splat.prepare import prepare
+from nbs_edge.splat.project import Projection
+from nbs_edge.splat.types import GramStats, RasterCamera
 
 METHODS = ("exact", "gram", "hutchinson", "bruteforce")
 GramFn = Callable[..., GramStats]
 
 
 class GramUnavailableError(NbsEdgeError):
-    """The compiled kernel has no FisherRF Gram mode (yet)."""
+    """The compiled kernel (and with it the FisherRF Gram mode) is not built or not loadable."""
 
 
 @dataclass
@@ -78,14 +78,13 @@ def compute_hessian(params: GaussianParams, camera: RasterCamera, method: str = 
 
 
 def kernel_gram_fn() -> GramFn:
-    """The compiled kernel's Gram mode, or GramUnavailableError."""
+    """The compiled kernel's Gram mode, or GramUnavailableError when the kernel is not built."""
     from nbs_edge.splat import kernel
 
-    fn = getattr(kernel, "gram_kernel", None)
-    if fn is None or not kernel.available():
-        raise GramUnavailableError("fisher: the compiled raster kernel has no FisherRF Gram mode; "
+    if not kernel.available():
+        raise GramUnavailableError(f"fisher: the compiled raster kernel is unavailable ({kernel.load_error()}); "
                                    "use method 'exact' (pure torch) or 'hutchinson'")
-    return fn
+    return kernel.gram_kernel
 
 
 def gram_available() -> bool:
@@ -99,16 +98,14 @@ def gram_available() -> bool:
 # --------------------------------------------------------------------------- exact (Gram + projection)
 
 
-def _screen_params(means: Tensor, quats: Tensor, scales: Tensor, camera: RasterCamera) -> Projection:
-    proj = project_gaussians(means, quats, scales, camera.viewmat.detach(), camera.K, camera.width,
-                             camera.height, camera.near, camera.far)
-    return proj
+def _detached(camera: RasterCamera) -> RasterCamera:
+    return replace(camera, viewmat=camera.viewmat.detach())
 
 
 def analytic_jacobian(params: GaussianParams, camera: RasterCamera) -> tuple[Tensor, Projection]:
     """Closed-form J [N, 7, 11] (``fisher.jacobian``) and the projection, as ``projection_jacobian``."""
     with torch.no_grad():
-        proj = _screen_params(params.means, params.quats, params.scales, camera)
+        proj = prepare(params.means, params.quats, params.scales, _detached(camera)).proj
         J = analytic_projection_jacobian(params.means, params.quats, params.scales, camera.viewmat, camera.K,
                                          camera.width, camera.height, camera.near, camera.far)
     return J, proj
@@ -126,7 +123,7 @@ def projection_jacobian(params: GaussianParams, camera: RasterCamera) -> tuple[T
     scales = params.scales.clone().requires_grad_(True)
     quats = params.quats.clone().requires_grad_(True)
     with torch.enable_grad():
-        proj = _screen_params(means, quats, scales, camera)
+        proj = prepare(means, quats, scales, _detached(camera)).proj
         outs = [proj.means2d[:, 0], proj.means2d[:, 1], proj.conics[:, 0], proj.conics[:, 1], proj.conics[:, 2],
                 proj.depths]
         N = means.shape[0]
@@ -175,10 +172,10 @@ def exact_hessian(params: GaussianParams, camera: RasterCamera, variant: str = "
     if N == 0:
         return ViewHessian(zeros, zeros.clone(), name)
     with torch.no_grad():
-        proj = _screen_params(params.means, params.quats, params.scales, camera)
+        prep = prepare(params.means, params.quats, params.scales, _detached(camera))
+        proj, bins = prep.proj, prep.bins
         J = projection_jacobian_cm(params.means, params.quats, params.scales, camera.viewmat, camera.K,
                                    camera.width, camera.height, camera.near, camera.far)
-        bins = bin_gaussians(proj.means2d, proj.radii, proj.depths, camera.width, camera.height)
         stats = gram_fn(proj.means2d.detach(), proj.conics.detach(), params.opacities, params.colors,
                         proj.depths.detach(), bins, background, variant)
     J = J.to(stats.rgb.dtype)

@@ -115,10 +115,8 @@ def rotation_error(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
 class Gen3Kinematics:
     """FK / Jacobian / IK of the Gen3 7-DoF arm (``end_effector_link``, no tool) in the base frame."""
 
-    def __init__(self, planning: PlanningConfig | None = None, torch_threads: int | None = None, seed: int = 0):
+    def __init__(self, planning: PlanningConfig | None = None, seed: int = 0):
         self.pk = _import_pk()
-        if torch_threads is not None:
-            torch.set_num_threads(torch_threads)
         self.cfg = planning or PlanningConfig()
         self.seed = seed
         self.chain = _build_chain_float64(self.pk, gen3_urdf(), EE_LINK)
@@ -149,8 +147,8 @@ class Gen3Kinematics:
 
     @classmethod
     def from_config(cls, cfg) -> Gen3Kinematics:
-        """From an NbsConfig: planning section and the splat section's torch thread count."""
-        return cls(cfg.planning, torch_threads=cfg.splat.torch_threads)
+        """From an NbsConfig's planning section (thread counts are the entry point's: ``splat.threads``)."""
+        return cls(cfg.planning)
 
     # ------------------------------------------------------------------ forward
 

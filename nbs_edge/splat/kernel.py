@@ -1,10 +1,12 @@
 """The compiled CPU compositing kernel (csrc/raster.c) behind a ``torch.autograd.Function``.
 
 The shared library is a plain C extension built by the package build (build_ext_config.py); it is
-loaded with ctypes and called on tensor ``data_ptr()``s, so it never links against libtorch.
+loaded with ctypes and called on tensor ``data_ptr()``s, so it never links against libtorch. It exports
+its ABI version and constants (``nbs_raster_*`` symbols); ``_load`` refuses a library whose values differ
+from ``EXPECTED`` (the binning's tile size, the reference's cut-offs, the row layouts used here).
 The backward writes one gradient row per (tile, Gaussian) intersection; rows are reduced here with
-``index_add_`` (no races between tiles). ``gram_kernel`` is the FisherRF Gram mode (same contract as
-``nbs_edge.fisher.gram.gram_torch``): one forward plus one back-to-front sweep writing per-intersection
+``index_add_`` (no races between tiles). ``gram_kernel`` is the FisherRF Gram mode (same contract as the
+pure-torch oracle ``nbs_edge.fisher.gram.gram_torch``): one forward plus one back-to-front sweep writing per-intersection
 rows of the per-Gaussian Gram matrices' upper triangles, reduced the same way.
 """
 
@@ -12,21 +14,27 @@ from __future__ import annotations
 
 import ctypes
 import importlib.machinery
+import math
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
+from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
 
 from nbs_edge.errors import DataError
-from nbs_edge.splat.binning import TileBins
+from nbs_edge.splat.binning import TILE_SIZE, TileBins
+from nbs_edge.splat.reference import ALPHA_MAX, ALPHA_MIN, T_STOP
+from nbs_edge.splat.types import GramStats
 
-if TYPE_CHECKING:
-    from nbs_edge.fisher.gram import GramStats
+ROW_FIXED = 6  # == KernelConstants.row_fixed (checked at load): mean2d (2), conic (3), opacity (1), features
+GRAM_ROW = 21 + 28  # == KernelConstants.gram_row (checked at load): upper triangles of a 6x6 and a 7x7
 
 LIB_STEM = "_raster_kernel"
-ROW_FIXED = 6  # gradient row per intersection: mean2d (2), conic (3), opacity (1), then features (D)
+ABI_VERSION = 2  # nbs_raster_abi_version of the raster.c this module is written for
 _lib: ctypes.CDLL | None = None
 _error: str | None = None
 _loaded = False
@@ -36,8 +44,24 @@ _COMMON = [_i, _i, _i, _i, _p, _p, _p, _p, _p, _p, _i]
 _FORWARD_ARGS = _COMMON + [_p, _p, _p, _i]
 _BACKWARD_ARGS = _COMMON + [_p, _p, _p, _p, _p, _i]
 _GRAM_ARGS = _COMMON + [_p, _i, _p, _i]
-GRAM_ROW = 49  # Gram row per intersection: upper triangles of the rgb 6x6 (21) and depth 7x7 (28) Grams
 GRAM_VARIANTS = ("per_channel", "channel_sum")
+
+
+@dataclass(frozen=True)
+class KernelConstants:
+    """Constants exported by the library (``nbs_raster_*`` symbols), checked against this side's at load."""
+
+    tile: int  # tile side in pixels (== binning.TILE_SIZE)
+    row_fixed: int  # gradient row per intersection: mean2d (2), conic (3), opacity (1), then features (D)
+    gram_row: int  # Gram row per intersection: upper triangles of the rgb 6x6 (21) and depth 7x7 (28) Grams
+    alpha_max: float
+    alpha_min: float
+    t_stop: float
+
+
+EXPECTED = KernelConstants(tile=TILE_SIZE, row_fixed=ROW_FIXED, gram_row=GRAM_ROW, alpha_max=ALPHA_MAX, alpha_min=ALPHA_MIN,
+                           t_stop=T_STOP)
+_INT_CONSTANTS = ("tile", "row_fixed", "gram_row")
 
 
 def library_path() -> Path | None:
@@ -47,6 +71,25 @@ def library_path() -> Path | None:
         candidate = here / f"{LIB_STEM}{suffix}"
         if candidate.exists():
             return candidate
+    return None
+
+
+def read_constants(lib: ctypes.CDLL) -> tuple[int, KernelConstants]:
+    """(ABI version, constants) exported by a loaded library; AttributeError if a symbol is missing."""
+    version = ctypes.c_int32.in_dll(lib, "nbs_raster_abi_version").value
+    values = {f.name: (ctypes.c_int32 if f.name in _INT_CONSTANTS else ctypes.c_float).in_dll(
+        lib, f"nbs_raster_{f.name}").value for f in fields(KernelConstants)}
+    return version, KernelConstants(**values)
+
+
+def check_constants(version: int, found: KernelConstants) -> str | None:
+    """Why a library with this ABI version and these constants cannot be used here, or None."""
+    if version != ABI_VERSION:
+        return f"ABI version {version}, this nbs_edge needs {ABI_VERSION}"
+    for f in fields(KernelConstants):
+        a, b = getattr(found, f.name), getattr(EXPECTED, f.name)
+        if (a != b) if f.name in _INT_CONSTANTS else not math.isclose(a, b, rel_tol=1e-6):
+            return f"constant {f.name} is {a} in the library, {b} here"
     return None
 
 
@@ -61,15 +104,16 @@ def _load() -> ctypes.CDLL | None:
         return None
     try:
         lib = ctypes.CDLL(str(path))
-        lib.nbs_raster_forward.argtypes = _FORWARD_ARGS
-        lib.nbs_raster_backward.argtypes = _BACKWARD_ARGS
-        lib.nbs_raster_forward.restype = ctypes.c_int
-        lib.nbs_raster_backward.restype = ctypes.c_int
-        if hasattr(lib, "nbs_raster_gram"):  # a library built before the Gram mode still renders
-            lib.nbs_raster_gram.argtypes = _GRAM_ARGS
-            lib.nbs_raster_gram.restype = ctypes.c_int
+        mismatch = check_constants(*read_constants(lib))
+        if mismatch is not None:
+            _error = f"{path}: {mismatch}; rebuild with `pip install -e .`"
+            return None
+        for name, args in (("nbs_raster_forward", _FORWARD_ARGS), ("nbs_raster_backward", _BACKWARD_ARGS),
+                           ("nbs_raster_gram", _GRAM_ARGS)):
+            fn = getattr(lib, name)
+            fn.argtypes, fn.restype = args, ctypes.c_int
         lib.nbs_raster_openmp_threads.restype = ctypes.c_int
-    except (OSError, AttributeError) as exc:
+    except (OSError, AttributeError, ValueError) as exc:
         _error = f"{path}: {exc}"
         return None
     _lib = lib
@@ -92,21 +136,35 @@ def openmp_max_threads() -> int:
 
 
 _configured_threads: int | None = None
+_scoped_threads: ContextVar[int | None] = ContextVar("nbs_raster_threads", default=None)
 
 
 def set_kernel_threads(n: int | None) -> None:
-    """Threads for kernel calls (``SplatConfig.raster_threads``); None = follow torch's thread count."""
+    """Process-wide thread count for kernel calls; entry points only (``splat.threads.apply_thread_config``).
+    None = follow torch's thread count."""
     global _configured_threads
     _configured_threads = n if n is None else max(1, int(n))
 
 
+@contextmanager
+def scoped_threads(n: int | None) -> Iterator[None]:
+    """Kernel calls made inside the block (this thread / task only) use ``n`` threads (None: no override)."""
+    token = _scoped_threads.set(n if n is None else max(1, int(n)))
+    try:
+        yield
+    finally:
+        _scoped_threads.reset(token)
+
+
 def kernel_threads() -> int:
-    """OpenMP threads for one kernel call: NBS_RASTER_THREADS if set, else the configured count, else torch's."""
+    """OpenMP threads for one kernel call: NBS_RASTER_THREADS if set, else a ``scoped_threads`` block's count,
+    else the process-wide count, else torch's."""
     env = os.environ.get("NBS_RASTER_THREADS")
     if env and env.isdigit() and int(env) > 0:
         return int(env)
-    if _configured_threads is not None:
-        return _configured_threads
+    for n in (_scoped_threads.get(), _configured_threads):
+        if n is not None:
+            return n
     return torch.get_num_threads()
 
 
@@ -206,15 +264,10 @@ def gram_kernel(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tens
     """Same contract as ``nbs_edge.fisher.gram.gram_torch`` (float32 maths, no autograd):
     means2d [N,2], conics [N,3], opacities [N], colors [N,C], depths [N] -> GramStats(rgb [N,6,6],
     depth [N,7,7], w2 [N]) in the dtype of ``colors``."""
-    from nbs_edge.fisher.gram import GramStats
-
     _check_gram_inputs(means2d, conics, opacities, colors, depths, background, variant)
     lib = _load()
     if lib is None:
         raise RuntimeError(f"compiled raster kernel unavailable: {_error}")
-    if not hasattr(lib, "nbs_raster_gram"):
-        raise RuntimeError(f"{library_path()} has no Gram mode (built from an older raster.c); rebuild with "
-                           "`pip install -e .`")
     N, C = colors.shape
     dtype = colors.dtype
     with torch.no_grad():

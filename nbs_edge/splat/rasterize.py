@@ -1,7 +1,7 @@
 """Public entry point: ``rasterize()`` dispatches to the C kernel, the pure-torch reference or gsplat.
 
 All backends share gsplat's conventions (see types.py / reference.py). On CPU the projection and the
-tile binning are torch (project.py, binning.py); only the per-pixel compositing differs. Colour,
+tile binning are ``prepare.prepare`` (torch); only the per-pixel compositing differs. Colour,
 expected depth and normals are composited together as one feature matrix [N, C + 1 (+3)].
 """
 
@@ -14,8 +14,8 @@ from torch import Tensor
 
 from nbs_edge.errors import ConfigError, DataError, MissingExtraError
 from nbs_edge.splat import kernel as kernel_backend
-from nbs_edge.splat.binning import bin_gaussians
-from nbs_edge.splat.project import camera_normals, project_gaussians
+from nbs_edge.splat.prepare import prepare
+from nbs_edge.splat.project import camera_normals
 from nbs_edge.splat.reference import composite_reference
 from nbs_edge.splat.types import RasterCamera, RenderOutput, empty_render
 
@@ -44,11 +44,8 @@ def rasterize(means: Tensor, quats: Tensor, scales: Tensor, opacities: Tensor, c
     N, C = means.shape[0], colors.shape[1]
     if N == 0:
         return _background_only(camera, C, background, means, render_normals)
-    proj = project_gaussians(means, quats, scales, camera.viewmat, camera.K, camera.width, camera.height,
-                             camera.near, camera.far)
-    if proj.means2d.requires_grad:
-        proj.means2d.retain_grad()
-    bins = bin_gaussians(proj.means2d, proj.radii, proj.depths, camera.width, camera.height)
+    prep = prepare(means, quats, scales, camera)
+    proj, bins = prep.proj, prep.bins
     if bins.num_intersections == 0:
         out = _background_only(camera, C, background, means, render_normals)
         out.means2d, out.radii, out.visible, out.depths = proj.means2d, proj.radii, proj.visible, proj.depths

@@ -4,6 +4,9 @@
 ``add_gaussians`` / ``snapshot`` (one re-entrant lock). A step that meets bad data (non-finite
 loss or gradient, a render error) raises ``DataError`` and leaves parameters, optimizer moments,
 densification statistics, RNG and step count exactly as they were.
+
+Threads: the trainer sets no process-wide thread count (entry points do, ``splat.threads``); its own
+kernel calls run with ``SplatConfig.raster_threads`` (``kernel.scoped_threads``).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from torch import Tensor
 
 from nbs_edge.config import SplatConfig, TrainConfig
 from nbs_edge.errors import DataError
+from nbs_edge.splat import kernel
 from nbs_edge.splat import losses as L
 from nbs_edge.splat.camera_opt import CameraCorrections
 from nbs_edge.splat.checkpoint import read_checkpoint, write_checkpoint
@@ -67,10 +71,6 @@ class Trainer:
                  backend: str | None = None) -> None:
         self.cfg = cfg or TrainConfig()
         self.splat = splat or SplatConfig()
-        torch.set_num_threads(self.splat.torch_threads)
-        from nbs_edge.splat import kernel as _kernel
-
-        _kernel.set_kernel_threads(self.splat.raster_threads)  # measured: torch 1 + kernel 2 = 20.7 vs 11-13 steps/s
         self.backend = backend or self.splat.backend
         model.validate()
         self.model = model
@@ -143,7 +143,8 @@ class Trainer:
             rng = self.generator.get_state()
             order = list(self._order)
             try:
-                result = self._step()
+                with kernel.scoped_threads(self.splat.raster_threads):
+                    result = self._step()
             except Exception:
                 self.optimizer.zero_grad(set_to_none=True)
                 self.cameras.optimizer.zero_grad(set_to_none=True)

@@ -51,3 +51,13 @@ def empty_render(camera: RasterCamera, channels: int, background: Tensor | None,
                         means2d=torch.zeros(num_gaussians, 2, device=device),
                         radii=torch.zeros(num_gaussians, dtype=torch.int32, device=device),
                         visible=torch.zeros(num_gaussians, dtype=torch.bool, device=device))
+
+
+@dataclass
+class GramStats:
+    """s-space Grams of one view (FisherRF, FISHERRF.md "Closed forms"; nbs_edge.fisher.gram): per Gaussian,
+    over the pixels it reaches, with s = (mean2d x, y, conic a, b, c, opacity) and q = dalpha/ds."""
+
+    rgb: Tensor  # [N, 6, 6]  sum_p u q q^T
+    depth: Tensor  # [N, 7, 7] sum_p g g^T, g = (dD/dalpha q, w)
+    w2: Tensor  # [N]         sum_p w^2

@@ -38,6 +38,18 @@
 #define ALPHA_MIN (1.0f / 255.0f)
 #define T_STOP 1e-4f
 #define ROW_FIXED 6
+#define GRAM_ROW 49 /* 21 + 28, layout at nbs_raster_gram */
+
+/* ABI: bump NBS_RASTER_ABI whenever an entry point's arguments or a constant below changes.  kernel.py
+ * refuses a library whose version or constants differ from the ones it was written for. */
+#define NBS_RASTER_ABI 2
+const int32_t nbs_raster_abi_version = NBS_RASTER_ABI;
+const int32_t nbs_raster_tile = TILE;
+const int32_t nbs_raster_row_fixed = ROW_FIXED;
+const int32_t nbs_raster_gram_row = GRAM_ROW;
+const float nbs_raster_alpha_max = ALPHA_MAX;
+const float nbs_raster_alpha_min = ALPHA_MIN;
+const float nbs_raster_t_stop = T_STOP;
 
 /* Hot tile functions get an AVX2 clone chosen at load time (ifunc); the default clone keeps the
  * portable baseline (x86-64-v2 with the package's flags). */
@@ -457,7 +469,6 @@ int nbs_raster_backward(int width, int height, int tiles_x, int tiles_y, const i
  * a back-to-front walk over the records then builds the "behind" sums and reduces each Gaussian's
  * pairs into its row.  T_i is the forward's, not reconstructed by division. */
 #define GRAM_Q 6
-#define GRAM_ROW 49 /* 21 + 28 */
 #define GRAM_LANES 8 /* packed arrays are zero padded to a multiple of this */
 /* the Gram helpers are inlined into gram_tile, so they share its AVX2 clone */
 #if defined(__GNUC__)
