@@ -11,7 +11,7 @@ export OMP_WAIT_POLICY ?= PASSIVE
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml setup.py build_ext_config.py
+$(STAMP): pyproject.toml setup.py build_ext_config.py $(wildcard nbs_edge/splat/csrc/*.c nbs_edge/splat/csrc/*.h)
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip setuptools wheel
 	$(PIP) install -q torch==2.13.0

@@ -43,6 +43,7 @@ from bench.common import RESULTS_DIR, set_threads  # noqa: E402
 from bench.nbv_setup import Sizes, Trial, build_trial  # noqa: E402
 from nbs_edge.fisher.view_selector import ViewSelector  # noqa: E402
 from nbs_edge.splat.metrics import evaluate  # noqa: E402
+from nbs_edge.splat.threads import apply_thread_config  # noqa: E402
 from nbs_edge.splat.trainer import Trainer  # noqa: E402
 
 METHODS = ["random", "farthest", "fisher-rgb", "fisher-depth", "fisher-combined"]
@@ -59,6 +60,7 @@ def run_method(trial: Trial, method: str, seed: int) -> dict:
     cfg = trial.cfg.model_copy(deep=True)
     cfg.fisher.strategy = method  # type: ignore[assignment]
     sizes = trial.sizes
+    apply_thread_config(cfg.splat)
     trainer = Trainer(trial.initial_model(), list(trial.initial), cfg.train, cfg.splat, seed=seed)
     selector = ViewSelector(cfg.fisher, seed=seed)  # candidates come from the pool, not the planner
     taken: set[int] = set()

@@ -40,6 +40,7 @@ from bench.common import RESULTS_DIR, git_commit  # noqa: E402
 from nbs_edge.cli.run_cmd import build_config  # noqa: E402
 from nbs_edge.config import NbsConfig, parse_config  # noqa: E402
 from nbs_edge.splat.model import Gaussians  # noqa: E402
+from nbs_edge.splat.threads import apply_thread_config  # noqa: E402
 from nbs_edge.splat.trainer import Trainer  # noqa: E402
 from nbs_edge.supervisor.runtime import Supervisor  # noqa: E402
 
@@ -289,6 +290,7 @@ def main() -> None:
         cfg.splat.torch_threads = args.torch_threads
     if args.camera_fps is not None:
         cfg.camera.fps = args.camera_fps
+    apply_thread_config(cfg.splat)  # the bare baseline's threads (the supervisor's run sets the same)
     result = run(cfg, console, args.attribution, args.repeats or (2 if args.quick else 3))
     name = args.name or ("runtime_quick" if args.quick else "runtime")
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)

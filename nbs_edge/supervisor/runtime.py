@@ -17,14 +17,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from nbs_edge import registry
 from nbs_edge.config import NbsConfig, config_to_toml
 from nbs_edge.errors import NbsEdgeError
 from nbs_edge.hal.rig import Rig
 from nbs_edge.priors.pipeline import PriorPipeline
 from nbs_edge.recording import SessionWriter
+from nbs_edge.splat.threads import apply_thread_config
 from nbs_edge.supervisor import bootstrap, finish
 from nbs_edge.supervisor.acquisition import Acquisition
 from nbs_edge.supervisor.events import Event, EventLog
@@ -69,7 +68,7 @@ class Supervisor:
     # ------------------------------------------------------------------ entry point
 
     async def run(self) -> Outcome:
-        torch.set_num_threads(self.cfg.splat.torch_threads)  # the run's entry point sets the thread count
+        apply_thread_config(self.cfg.splat)  # the run's entry point sets the thread counts
         cleanup = [CleanupStep("stop arm", self._stop_arm), CleanupStep("stop training", self._stop_training),
                    CleanupStep("checkpoint", self._checkpoint), CleanupStep("close recording", self._close_writer),
                    CleanupStep("close devices", self._close_devices)]

@@ -13,8 +13,8 @@ from nbs_edge.drivers.kinova.arm import KortexArm
 from nbs_edge.errors import ArmFaultError, DeviceOperationError
 from nbs_edge.hal import Arm, ArmMode
 from nbs_edge.sims.kortex_server import KortexTwinServer, TwinFaults
-from nbs_edge.sims.kortex_twin_backend import KortexTwinArm
 from nbs_edge.sims.kortex_twin_arm import HOME_DEG, TwinArm
+from nbs_edge.sims.kortex_twin_backend import KortexTwinArm
 from tests.kinova.conftest import PASSWORD, USER, run
 
 HOME = np.radians(HOME_DEG)

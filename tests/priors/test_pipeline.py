@@ -8,11 +8,11 @@ import torch
 from priors_fixtures import ChannelMean, export, scene_camera, sphere_view
 
 from nbs_edge.config import PriorsConfig
-from nbs_edge.errors import ConfigError, DataError
+from nbs_edge.errors import ConfigError
 from nbs_edge.priors import PriorPipeline, PriorView
-from nbs_edge.priors.onnx_model import ModelFileError
 from nbs_edge.priors.masks_fallback import GraphSegmentMasks
 from nbs_edge.priors.mono_depth import FallbackMonoDepth
+from nbs_edge.priors.onnx_model import ModelFileError
 
 AZ = [0, 60, 120, 180, 240, 300]
 
