@@ -20,7 +20,10 @@ def parse() -> configparser.ConfigParser:
 
 def test_required_service_directives():
     svc = parse()["Service"]
-    assert svc["Restart"] == "always"
+    assert svc["Type"] == "notify" and int(svc["WatchdogSec"]) > 0
+    assert svc["Restart"] == "on-failure"
+    assert svc["RestartPreventExitStatus"] == "2"  # config errors exit 2: no restart loop
+    assert "--runs-dir" in svc["ExecStart"] and "--out" not in svc["ExecStart"]
     assert int(svc["RestartSec"]) > 0
     assert int(svc["TimeoutStopSec"]) > 0
     assert svc["KillMode"] == "mixed"
@@ -45,3 +48,29 @@ def test_every_hardening_directive_has_a_comment_line_above():
 def test_no_secrets_in_unit():
     text = UNIT.read_text().lower()
     assert "password=" not in text and "username=" not in text
+
+
+def _verify(text: str, tmp_path) -> list[str]:
+    """The lines ``systemd-analyze verify`` prints about the unit (the ExecStart binary replaced by one that exists)."""
+    import shutil
+    import subprocess
+
+    import pytest
+
+    tool = shutil.which("systemd-analyze")
+    if tool is None:
+        pytest.skip("systemd-analyze is not installed here")
+    unit = tmp_path / "nbs-edge.service"
+    unit.write_text(text.replace("/opt/nbs-edge/.venv/bin/nbs-edge", shutil.which("true") or "/bin/true"))
+    proc = subprocess.run([tool, "verify", "--man=no", str(unit)], capture_output=True, text=True, timeout=60)
+    return [line for line in (proc.stdout + proc.stderr).splitlines() if str(unit) in line]
+
+
+def test_systemd_analyze_verifies_the_unit(tmp_path):
+    assert _verify(UNIT.read_text(), tmp_path) == []
+
+
+def test_systemd_analyze_would_catch_a_bad_directive(tmp_path):
+    bad = UNIT.read_text().replace("Type=notify", "Typo=notify").replace("WatchdogSec=30", "WatchdogSec=soon")
+    problems = _verify(bad, tmp_path)
+    assert any("Typo" in p for p in problems) and any("soon" in p or "sec value" in p for p in problems), problems
