@@ -6,6 +6,8 @@ translated into these at the driver boundary and never escape a worker thread.
 
 from __future__ import annotations
 
+import errno
+
 
 class NbsEdgeError(Exception):
     """Root of every error nbs-edge raises on purpose."""
@@ -60,6 +62,25 @@ class MissingTopicsError(DataError):
         super().__init__(f"{path}: missing required topics: {', '.join(self.missing)}")
 
 
+class StorageFullError(NbsEdgeError, OSError):
+    """A write ran out of disk space (ENOSPC/EDQUOT), or a free-space check found too little.
+
+    Names the file and the bytes it needs; ``free_bytes`` is what the file system had left (None: unknown).
+    """
+
+    def __init__(self, path: str, needed_bytes: int, free_bytes: int | None = None, what: str = "") -> None:
+        self.path = str(path)
+        self.needed_bytes = int(needed_bytes)
+        self.free_bytes = free_bytes
+        self.errno, self.filename = errno.ENOSPC, self.path  # still an ENOSPC OSError to older handlers
+        free = "" if free_bytes is None else f", {free_bytes} bytes free"
+        Exception.__init__(self, f"{self.path}: disk full{': ' + what if what else ''} (needs {self.needed_bytes} "
+                                 f"bytes{free})")
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
 class MissingExtraError(DeviceUnavailableError):
     """A vendor SDK is not installed; the message names the extra that provides it."""
 
@@ -83,4 +104,5 @@ __all__ = [
     "NotConnectedError",
     "ProtocolError",
     "StaleReadingError",
+    "StorageFullError",
 ]

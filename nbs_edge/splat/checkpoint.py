@@ -9,28 +9,41 @@ raises ``DataError`` before anything of a running trainer is touched.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from nbs_edge.errors import DataError
+from nbs_edge.storage import atomic_write
 
 FORMAT = "nbs-edge-splat-trainer"
 VERSION = 1
 REQUIRED = ("step", "model", "optimizer", "strategy", "camera", "rng", "view_order", "views", "scene_extent")
 
 
-def write_checkpoint(state: dict[str, Any], path: str | Path) -> Path:
-    """Save ``state`` (tensors, dicts, lists, numbers, strings) to ``path`` atomically."""
+def write_checkpoint(state: dict[str, Any], path: str | Path, keep_previous: str | Path | None = None) -> Path:
+    """Save ``state`` (tensors, dicts, lists, numbers, strings) to ``path`` atomically (temp + fsync + rename).
+
+    ``keep_previous``: where the checkpoint being replaced is kept. StorageFullError when the disk is full
+    (no temporary left behind, the old files untouched).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {"format": FORMAT, "version": VERSION, **state}
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
-    return path
+    return atomic_write(path, lambda f: torch.save(payload, f), keep_previous=keep_previous,
+                        size_hint=_tensor_bytes(payload), what="checkpoint")
+
+
+def _tensor_bytes(obj: Any) -> int:
+    """Bytes of the tensors in a nested state (the bulk of a checkpoint file)."""
+    if isinstance(obj, torch.Tensor):
+        return obj.numel() * obj.element_size()
+    if isinstance(obj, dict):
+        return sum(_tensor_bytes(v) for v in obj.values())
+    if isinstance(obj, list | tuple):
+        return sum(_tensor_bytes(v) for v in obj)
+    return 0
 
 
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
