@@ -26,7 +26,7 @@ from nbs_edge.errors import ConfigError
 class Section(BaseModel):
     """Base of every config section: unknown keys are errors, assignments are validated."""
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
 
 # --------------------------------------------------------------------------- devices
@@ -36,9 +36,9 @@ class CameraConfig(Section):
     type: str = Field("sim", description="backend: sim, mcap_replay, oakd, realsense")
     id: str = Field("camera0", description="device id used in provenance and topic names")
     serial: str | None = Field(None, description="select a physical device by serial number")
-    width: int = Field(160, gt=0, description="colour/depth output width (px)")
-    height: int = Field(120, gt=0, description="colour/depth output height (px)")
-    fps: float = Field(30.0, gt=0, description="stream rate (Hz)")
+    width: int = Field(160, gt=0, le=8192, description="colour/depth output width (px, 1-8192)")
+    height: int = Field(120, gt=0, le=8192, description="colour/depth output height (px, 1-8192)")
+    fps: float = Field(30.0, gt=0, le=1000, description="stream rate (Hz, at most 1000)")
     replay_file: str | None = Field(None, description="MCAP file for the mcap_replay backend")
     calibration_file: str | None = Field(None, description="calibration JSON (device-less testing)")
     options: dict[str, Any] = Field(default_factory=dict, description="backend-specific options")
@@ -49,7 +49,7 @@ class TactileConfig(Section):
     id: str = Field("tactile0", description="device id")
     device_path: str | None = Field(None, description="stable V4L2 path, e.g. /dev/v4l/by-id/...")
     calibration_file: str | None = Field(None, description="per-sensor DenseTact calibration JSON")
-    fps: float = Field(30.0, gt=0, description="DenseTact capture rate (Hz); file sources are paced at it")
+    fps: float = Field(30.0, gt=0, le=1000, description="DenseTact rate (Hz, <= 1000); file sources are paced at it")
     allow_index_path: bool = Field(False, description="accept /dev/videoN paths (they change between boots)")
     replay_file: str | None = None
     options: dict[str, Any] = Field(default_factory=dict)
@@ -76,7 +76,7 @@ class ArmConfig(Section):
     move_timeout_s: float = Field(30.0, gt=0, description="a move that has not ended by then is stopped")
     request_timeout_s: float = Field(10.0, gt=0, description="Kortex RPC timeout")
     keepalive_period_s: float = Field(0.15, gt=0, description="KeepAlive cadence")
-    cyclic_rate_hz: float = Field(100.0, gt=0, description="BaseCyclic feedback rate over UDP")
+    cyclic_rate_hz: float = Field(100.0, gt=0, le=1000, description="BaseCyclic feedback rate, UDP (Hz, <= 1000)")
     replay_file: str | None = None
     replay_pose_tolerance_m: float = Field(0.02, gt=0, description="replay arm: max distance to a recorded pose")
     options: dict[str, Any] = Field(default_factory=dict)
@@ -164,11 +164,11 @@ class SimMaskConfig(Section):
 
 class SimTactileConfig(Section):
     gel_radius_m: float = Field(0.015, gt=0, description="radius of the hemispherical gel")
-    image_size_px: int = Field(96, gt=8, description="square fisheye image side")
+    image_size_px: int = Field(96, gt=8, le=2048, description="square fisheye image side (px, 9-2048)")
     fov_deg: float = Field(180.0, gt=0, le=200, description="fisheye field of view across the image")
     max_compression: float = Field(0.8, gt=0, le=1, description="the gel cannot be squeezed below (1 - this) R")
     elasticity_px: float = Field(1.5, ge=0, description="Gaussian smoothing of the gel deformation (px)")
-    fps: float = Field(30.0, gt=0, description="stream rate (Hz)")
+    fps: float = Field(30.0, gt=0, le=1000, description="stream rate (Hz, at most 1000)")
     T_tcp_sensor: list[list[float]] = Field(
         default_factory=lambda: [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.03],
                                  [0.0, 0.0, 0.0, 1.0]],
@@ -183,7 +183,7 @@ class SimConfig(Section):
     realtime_moves: bool = Field(True, description="sim arm moves take the time the Gen3 would need")
     move_speed_scale: float = Field(1.0, gt=0, description="speed-up factor for sim moves")
     camera_fov_deg: float = Field(60.0, gt=0, lt=180, description="sim camera horizontal field of view")
-    state_rate_hz: float = Field(50.0, gt=0, description="sim arm state publication rate")
+    state_rate_hz: float = Field(50.0, gt=0, le=1000, description="sim arm state rate (Hz, at most 1000)")
 
 
 # --------------------------------------------------------------------------- splatting and training
@@ -199,7 +199,7 @@ class DensifyConfig(Section):
     cull_scale: float = Field(0.5, gt=0, description="remove Gaussians larger than this scene fraction")
     reset_every: int = Field(30, gt=0, description="opacity reset every this many refinements")
     stop_split_step: int = Field(15000, ge=0)
-    max_gaussians: int = Field(200_000, gt=0, description="hard cap on the model size")
+    max_gaussians: int = Field(200_000, gt=0, le=20_000_000, description="hard cap on the model size (<= 2e7)")
 
 
 class LossConfig(Section):
@@ -235,7 +235,7 @@ class CameraOptConfig(Section):
 
 class SplatConfig(Section):
     backend: Literal["auto", "kernel", "reference", "gsplat"] = "auto"
-    sh_degree: int = Field(3, ge=0, le=3)
+    sh_degree: int = Field(3, ge=0, le=3, description="spherical-harmonics degree (0-3)")
     sh_increase_every: int = Field(1000, gt=0)
     background: tuple[float, float, float] = (0.0, 0.0, 0.0)
     random_background: bool = False
@@ -245,7 +245,7 @@ class SplatConfig(Section):
 
 
 class TrainConfig(Section):
-    steps: int = Field(3000, gt=0)
+    steps: int = Field(3000, gt=0, le=10_000_000, description="training steps (at most 1e7)")
     lr: LearningRates = Field(default_factory=LearningRates)
     losses: LossConfig = Field(default_factory=LossConfig)
     densify: DensifyConfig = Field(default_factory=DensifyConfig)
@@ -279,7 +279,7 @@ class MaskConfig(Section):
     type: Literal["fallback", "sam2", "sim"] = "sim"
     encoder_path: str | None = None
     decoder_path: str | None = None
-    points_per_side: int = Field(64, gt=0)
+    points_per_side: int = Field(64, gt=0, le=1024, description="SAM2 prompt grid side (at most 1024)")
     pred_iou_thresh: float = Field(0.95, ge=0, le=1)
     stability_score_thresh: float = Field(0.92, ge=0, le=1)
     nms_iou_thresh: float = Field(0.7, ge=0, le=1)
@@ -312,7 +312,7 @@ class AlignmentConfig(Section):
 
 class LiftingConfig(Section):
     fraction: float = Field(0.001, gt=0, le=1, description="fraction of (upsampled) pixels kept")
-    upsample: int = Field(2, ge=1)
+    upsample: int = Field(2, ge=1, le=16, description="pixel upsampling before lifting (1-16)")
     colors: Literal["random", "sampled"] = "random"
     knn: int = Field(3, gt=0)
     initial_opacity: float = Field(0.1, gt=0, lt=1)
@@ -336,8 +336,8 @@ class FisherConfig(Section):
     lambda_: float = Field(1e-6, gt=0, alias="lambda", description="prior added to H_train")
     variant: Literal["per_channel", "channel_sum"] = "per_channel"
     reduction: Literal["per_parameter", "per_gaussian"] = "per_parameter"
-    hutchinson_probes: int = Field(8, gt=0)
-    batch_k: int = Field(1, gt=0, description="views chosen per selection (greedy)")
+    hutchinson_probes: int = Field(8, gt=0, le=4096, description="Hutchinson probes (at most 4096)")
+    batch_k: int = Field(1, gt=0, le=1000, description="views chosen per selection (greedy, at most 1000)")
     method: Literal["auto", "exact", "gram", "hutchinson"] = Field(
         "auto", description="Hessian method: auto = kernel Gram mode if built, Hutchinson on GPU, else exact torch")
 
@@ -345,7 +345,7 @@ class FisherConfig(Section):
 
 
 class PlanningConfig(Section):
-    candidates: int = Field(10, gt=0, description="feasible candidate poses per selection")
+    candidates: int = Field(10, gt=0, le=100_000, description="feasible candidate poses per selection (<= 1e5)")
     radius_min_m: float = Field(0.3, gt=0)
     radius_max_m: float = Field(0.5, gt=0)
     polar_max_deg: float = Field(60.0, ge=0, le=90, description="max angle from vertical")
@@ -368,22 +368,22 @@ class BudgetConfig(Section):
 
 
 class SupervisorConfig(Section):
-    initial_views: int = Field(6, gt=0)
+    initial_views: int = Field(6, gt=0, le=10_000, description="views before the first selection (<= 1e4)")
     select_every: int = Field(300, gt=0, description="training steps between selections")
-    views_to_add: int = Field(4, ge=0)
+    views_to_add: int = Field(4, ge=0, le=10_000, description="views added by selection (at most 1e4)")
     budgets: BudgetConfig = Field(default_factory=BudgetConfig)
     capture_retries: int = Field(2, ge=0)
     health_period_s: float = Field(1.0, gt=0)
     shutdown_timeout_s: float = Field(10.0, gt=0, description="bounded time for SIGTERM cleanup")
-    heldout_views: int = Field(8, ge=0, description="twins only: held-out views for evaluation (never trained on)")
+    heldout_views: int = Field(8, ge=0, le=10_000, description="twins only: held-out views, never trained on (<= 1e4)")
     out_dir: str = Field("runs", description="sessions are written under this folder")
 
 
 class RecordingConfig(Section):
     color_format: Literal["png", "jpeg"] = "png"
-    jpeg_quality: int = Field(90, ge=1, le=100)
+    jpeg_quality: int = Field(90, ge=1, le=100, description="JPEG quality (1-100)")
     depth_encoding: Literal["16UC1", "32FC1"] = "16UC1"
-    chunk_size_bytes: int = Field(1 << 20, gt=0, le=1 << 20, description="zstd chunks at most this large")
+    chunk_size_bytes: int = Field(1 << 20, gt=0, le=1 << 20, description="zstd chunks at most this large (<= 1048576)")
     flush_interval_s: float = Field(1.0, gt=0, le=1.0, description="flush at least this often")
 
 
@@ -470,7 +470,14 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
         if not p.is_file():
             raise ConfigError(f"{source}: config file not found")
         try:
-            data = tomllib.loads(p.read_text())
+            text = p.read_bytes().decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"{source}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset "
+                              f"{exc.start}); TOML files must be UTF-8") from None
+        except OSError as exc:
+            raise ConfigError(f"{source}: cannot read: {exc.strerror or exc}") from None
+        try:
+            data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"{source}: not valid TOML: {exc}") from None
     if overrides:

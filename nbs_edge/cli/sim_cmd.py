@@ -21,6 +21,14 @@ def parse_size(text: str) -> tuple[int, int]:
     return int(w), int(h)
 
 
+def check_out_file(option: str, path: Path) -> None:
+    """ConfigError unless ``path`` can be a new file: not a folder, in a folder that exists (none is created)."""
+    if path.is_dir():
+        raise ConfigError(f"{option} {path}: is a folder; give a file path such as {path / 'capture.mcap'}")
+    if not path.parent.is_dir():
+        raise ConfigError(f"{option} {path}: folder {path.parent} does not exist (create it first)")
+
+
 @app.command("capture")
 def capture(
     out: Path = typer.Option(..., "--out", "-o", help="MCAP file to write"),
@@ -36,6 +44,9 @@ def capture(
     """Render a posed capture of a sim scene (training views + /gt ground truth + held-out eval views)."""
     try:
         width, height = parse_size(size)
+        check_out_file("--out", out)
+        if preview is not None:
+            check_out_file("--preview", preview)
         cfg = load_config(config, {"camera": {"width": width, "height": height}})
         # unknown names fail here, listing the known ones
         registry.sim_tool("scenes").build_scene(scene, seed, cfg.scene.object_center)

@@ -34,9 +34,12 @@ def recover(in_path: str | Path, out_path: str | Path, cfg: RecordingConfig | No
     in_path, out_path = Path(in_path), Path(out_path)
     if in_path.resolve() == out_path.resolve():
         raise DataError(f"{out_path}: recover needs an output different from the input")
+    if out_path.is_dir():
+        raise DataError(f"{out_path}: is a folder; give the file to write, e.g. {out_path / in_path.name}")
+    if not out_path.parent.is_dir():
+        raise DataError(f"{out_path}: folder {out_path.parent} does not exist")
     cfg = cfg or RecordingConfig()
     tmp = out_path.with_name(out_path.name + ".part")
-    out_path.parent.mkdir(parents=True, exist_ok=True)
     with SessionReader(in_path, skip_corrupt=skip_corrupt) as reader, open(tmp, "wb") as f:
         layout = reader.layout
         writer = Writer(f, chunk_size=cfg.chunk_size_bytes, compression=CompressionType.ZSTD)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import tomllib
 
 import pytest
+from pydantic import BaseModel
 
 from nbs_edge.config import NbsConfig, config_to_toml, load_config, parse_config
 from nbs_edge.errors import ConfigError
@@ -94,3 +95,58 @@ def test_overrides_merge_deeply(tmp_path):
     f.write_text("[train]\nsteps = 5\n[train.losses]\nssim = 0.3\n")
     cfg = load_config(f, overrides={"train": {"losses": {"rgb_l1": 0.7}}})
     assert cfg.train.steps == 5 and cfg.train.losses.ssim == 0.3 and cfg.train.losses.rgb_l1 == 0.7
+
+
+def test_non_utf8_file_is_a_one_line_config_error(tmp_path):
+    f = tmp_path / "latin1.toml"
+    f.write_bytes("[camera]\nid = 'kamera-\u00e4'\n".encode("latin-1"))
+    with pytest.raises(ConfigError) as exc:
+        load_config(f)
+    msg = str(exc.value)
+    assert "\n" not in msg and str(f) in msg and "not UTF-8" in msg and "0xe4" in msg
+
+
+@pytest.mark.parametrize("toml, path", [
+    ("[camera]\nfps = inf", "camera.fps"),
+    ("[camera]\nfps = nan", "camera.fps"),
+    ("[train]\nsteps = 1e12", "train.steps"),
+    ("[camera]\nwidth = 100000\nheight = 100000", "camera.width"),
+    ("[supervisor.budgets]\nmove_timeout_s = inf", "supervisor.budgets.move_timeout_s"),
+    ("[train.lr]\nmeans = -inf", "train.lr.means"),
+    ("[arm]\ncyclic_rate_hz = 1e9", "arm.cyclic_rate_hz"),
+    ("[train.densify]\nmax_gaussians = 1e12", "train.densify.max_gaussians"),
+])
+def test_infinite_and_absurd_values_are_refused_at_load(tmp_path, toml, path):
+    f = tmp_path / "c.toml"
+    f.write_text(toml)
+    with pytest.raises(ConfigError) as exc:
+        load_config(f)
+    assert f"{path}:" in str(exc.value)
+
+
+def test_bounds_are_documented_in_the_field_descriptions():
+    """Every upper bound a field enforces is stated in its description (what `config show` users read)."""
+    from annotated_types import Le
+
+    def walk(model, prefix=""):
+        for name, field in model.model_fields.items():
+            ann = field.annotation
+            if isinstance(ann, type) and issubclass(ann, BaseModel):
+                yield from walk(ann, f"{prefix}{name}.")
+                continue
+            for meta in field.metadata:
+                if isinstance(meta, Le):
+                    yield f"{prefix}{name}", meta.le, field.description or ""
+
+    bounded = list(walk(NbsConfig))
+    assert {"camera.width", "camera.fps", "train.steps", "train.densify.max_gaussians"} <= {p for p, _, _ in bounded}
+    for path, le, desc in bounded:
+        if le == 1 or path == "sim.sensor.grazing_angle_deg" or path.endswith(("fov_deg", "polar_max_deg")):
+            continue  # fractions and angles: the unit says it
+        shown = {str(le), f"{le:g}", f"{le:_}", f"{le:.0e}".replace("e+0", "e").replace("e+", "e")}
+        assert any(s in desc for s in shown), f"{path}: bound {le} not in {desc!r}"
+
+
+def test_largest_allowed_values_still_load():
+    cfg = parse_config({"camera": {"width": 8192, "height": 8192, "fps": 1000}, "train": {"steps": 10_000_000}})
+    assert cfg.camera.width == 8192 and cfg.train.steps == 10_000_000

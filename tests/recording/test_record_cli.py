@@ -53,3 +53,14 @@ def test_garbage_exits_2_with_the_reason(tmp_path):
     res = runner.invoke(app, ["record", "recover", str(bad), str(tmp_path / "o.mcap")])
     assert res.exit_code == 2 and "bad magic" in res.output
     assert not (tmp_path / "o.mcap").exists()
+
+
+def test_recover_into_a_folder_or_a_missing_folder_is_a_clear_error(tmp_path):
+    s = build_session(tmp_path / "s.mcap", n_views=2)
+    out_dir = tmp_path / "existing"
+    out_dir.mkdir()
+    res = runner.invoke(app, ["record", "recover", str(s.path), str(out_dir)])
+    assert res.exit_code == 2 and "is a folder" in res.output and "Traceback" not in res.output
+    assert list(out_dir.iterdir()) == [] and sorted(p.name for p in tmp_path.iterdir()) == ["existing", "s.mcap"]
+    res = runner.invoke(app, ["record", "recover", str(s.path), str(tmp_path / "no" / "o.mcap")])
+    assert res.exit_code == 2 and "does not exist" in res.output and not (tmp_path / "no").exists()
