@@ -23,7 +23,7 @@ def _fail(exc: Exception) -> typer.Exit:
 def info(file: Path = typer.Argument(..., help="session MCAP file")) -> None:
     """Topics, message counts, time span and schemas; says whether the file was truncated."""
     try:
-        reader = SessionReader(file)
+        reader = SessionReader(file, skip_corrupt=True)  # report damage rather than stop at it
     except DataError as exc:
         raise _fail(exc) from None
     console = Console(width=120)
@@ -43,25 +43,61 @@ def info(file: Path = typer.Argument(..., help="session MCAP file")) -> None:
         meta = reader.metadata()
         if meta:
             console.print("metadata: " + ", ".join(f"{name} ({len(v)} keys)" for name, v in sorted(meta.items())))
-        if reader.complete:
-            console.print("status: complete")
-        else:
-            console.print(f"status: TRUNCATED ({reader.stop_reason}); recovered {reader.recovered} messages "
-                          f"from complete chunks, {reader.lost_bytes} bytes after them lost; "
-                          f"run 'nbs-edge record recover' to rewrite it")
+        reader.verify()
+        for line in status_lines(reader):
+            console.print(line, soft_wrap=True)
+
+
+def _damage_text(reader: SessionReader) -> str:
+    parts = []
+    for d in reader.damage:
+        lost = "messages lost: unknown" if d.lost_messages is None else f"{d.lost_messages} messages lost"
+        parts.append(f"offset {d.offset} ({d.length} bytes, {d.what}; {lost})")
+    return "; ".join(parts)
+
+
+def status_lines(reader: SessionReader) -> list[str]:
+    """The status report of ``record info``: complete / CORRUPT / TRUNCATED, in lost messages."""
+    layout = reader.layout
+    hint = "run 'nbs-edge record recover' to rewrite it with every intact message"
+    lines = []
+    if reader.damage:
+        lost = layout.lost_messages
+        lost_text = "an unknown number of" if lost is None else str(lost)
+        lines.append(f"status: CORRUPT: {len(reader.damage)} damaged region(s), {lost_text} messages lost, "
+                     f"{reader.recovered} readable; {hint}")
+        lines.append("damage: " + _damage_text(reader))
+    if reader.complete:
+        if not reader.damage:
+            lines.append(f"status: complete ({len(layout.chunks)} chunks, every CRC verified)")
+        return lines
+    if layout.data_section_ended:
+        tail = f"recovered all {reader.recovered} messages of its data section, 0 messages lost"
+    elif reader.stop_reason.startswith(("torn", "incomplete record (opcode 0x06)")):
+        tail = f"recovered {reader.recovered} messages; the messages of the cut chunk are lost (count unknown)"
+    else:
+        tail = (f"recovered {reader.recovered} messages; any written after offset {layout.valid_until} "
+                "are lost")
+    lines.append(f"status: TRUNCATED ({reader.stop_reason}); {tail}; {hint}")
+    return lines
 
 
 @app.command("recover")
 def recover_cmd(
     in_file: Path = typer.Argument(..., help="truncated or unfinished MCAP"),
     out_file: Path = typer.Argument(..., help="where to write the repaired file"),
-    skip_corrupt: bool = typer.Option(False, "--skip-corrupt", help="skip corrupt chunks instead of failing"),
+    skip_corrupt: bool = typer.Option(True, "--skip-corrupt/--fail-on-corrupt",
+                                      help="skip corrupt chunks (default) or fail on the first one"),
 ) -> None:
-    """Rewrite a truncated file into a valid, indexed one (every complete chunk kept)."""
+    """Rewrite a truncated, unfinished or damaged file into a valid, indexed one (every intact message kept)."""
     try:
         stats = recover(in_file, out_file, skip_corrupt=skip_corrupt)
     except DataError as exc:
         raise _fail(exc) from None
-    state = "was already complete" if stats.was_complete else f"was truncated ({stats.stop_reason})"
+    state = "was complete" if stats.was_complete else f"was truncated ({stats.stop_reason})"
+    lost = "an unknown number of" if stats.lost_messages is None else str(stats.lost_messages)
+    damage = f"; {stats.corrupt_chunks} damaged region(s) skipped, {lost} messages lost there" \
+        if stats.corrupt_chunks else ""
+    tail = "; messages after the cut are missing" if stats.tail_lost else ""
     typer.echo(f"{in_file} {state}; wrote {stats.messages} messages on {stats.channels} channels to {out_file}"
-               f" ({stats.lost_bytes} bytes lost, {stats.corrupt_chunks} corrupt chunks skipped)")
+               f"{damage}{tail}")

@@ -31,9 +31,13 @@ Pairing convention: the messages written by one ``write_rgbd`` / ``write_arm_sta
 recorded frame carries its pose (``/tf`` base -> camera) and a recorded arm state its TCP pose
 (``/tf`` base -> ``<arm_id>/tcp``). Poses are stored bit-exact (see :mod:`.codec`).
 
-Reading (:class:`SessionReader`): a finished file is read through its summary (indexed); a
-truncated or unfinished one by scanning its complete chunks (``reader.complete`` is False and
-``reader.recovered`` says how many messages were recovered). :func:`recover` rewrites such a file.
+Reading (:class:`SessionReader`): any valid MCAP (ours or another tool's: chunked or not, with or
+without indexes or a summary section). A finished file with an intact summary is read through it;
+anything else by a linear scan (:mod:`.scan`) that keeps every readable chunk of a truncated,
+unfinished or damaged file (``reader.complete`` is False for a cut one; ``reader.recovered`` says how
+many messages were read; ``reader.damage`` lists corrupt chunks with the messages they held).
+:meth:`SessionReader.verify` checks every chunk's CRC. :func:`recover` rewrites such a file,
+keeping every intact message.
 """
 
 from nbs_edge.recording.reader import PoseRecord, RecordedMessage, SessionReader, TopicInfo

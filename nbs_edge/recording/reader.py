@@ -16,7 +16,15 @@ from nbs_edge.errors import DataError, MissingTopicsError
 from nbs_edge.geometry import FisheyeCamera
 from nbs_edge.hal.readings import ArmMode, ArmState, Provenance, RgbdFrame, TactileFrame
 from nbs_edge.recording import codec, topics
-from nbs_edge.recording.layout import ChunkRef, Layout, open_layout, read_chunk
+from nbs_edge.recording.layout import (
+    ChunkRef,
+    Damage,
+    Layout,
+    chunk_index_counts,
+    open_layout,
+    read_chunk,
+    read_loose,
+)
 from nbs_edge.recording.schemas import PROTOBUF_TYPES
 
 
@@ -31,6 +39,7 @@ class RecordedMessage:
     publish_time_ns: int
     sequence: int
     data: bytes
+    channel_id: int = 0  # the channel id in the file
 
     def decode(self) -> Any:
         """The protobuf message (Foxglove types) or the JSON object."""
@@ -73,10 +82,13 @@ class PoseRecord:
 
 
 class SessionReader:
-    """Opens a session MCAP. ``complete``: finished file read through its summary; otherwise the complete
-    chunks of a truncated one were recovered (``recovered`` messages, ``lost_bytes`` after them).
+    """Opens an MCAP (ours or any valid one). ``complete``: a finished file; otherwise the readable chunks
+    and messages of a truncated or unfinished one (``recovered`` messages; ``layout.tail_lost`` says
+    whether messages after them are missing).
 
-    Corrupt input raises DataError naming the file and offset. Use as a context manager or call close().
+    Corrupt input raises DataError naming the file and offset; with ``skip_corrupt`` a corrupt chunk is
+    skipped instead and listed in ``layout.damage`` (with the messages it held, where the file's message
+    indexes say). :meth:`verify` checks every chunk's CRC. Use as a context manager or call close().
     """
 
     def __init__(self, path: str | Path, skip_corrupt: bool = False) -> None:
@@ -89,7 +101,9 @@ class SessionReader:
         except BaseException:
             self._f.close()
             raise
+        self.skip_corrupt = skip_corrupt
         self._cache: tuple[int, list[Message]] | None = None
+        self._verified = not self.layout.indexed  # a scan has read (and CRC-checked) every chunk already
         self.partial_readings = 0  # readings skipped because corrupt chunks took some of their messages
 
     def __enter__(self) -> SessionReader:
@@ -106,6 +120,26 @@ class SessionReader:
     @property
     def complete(self) -> bool:
         return self.layout.complete
+
+    @property
+    def damage(self) -> list[Damage]:
+        return self.layout.damage
+
+    def verify(self) -> list[Damage]:
+        """Read every chunk and check its CRC; the damage found (also kept in ``layout.damage``)."""
+        if not self._verified:
+            for ref in self.layout.chunks:
+                try:
+                    read_chunk(self.path, self._f, ref)
+                except DataError as exc:
+                    self._record_damage(ref, exc)
+            self._verified = True
+        return self.layout.damage
+
+    def _record_damage(self, ref: ChunkRef, exc: DataError) -> None:
+        reason = str(exc).split(": ", 2)[-1]
+        self.layout.add_damage(Damage(ref.offset, ref.length, f"chunk fails its CRC or does not decode ({reason})",
+                                      chunk_index_counts(self._f, ref)))
 
     @property
     def recovered(self) -> int:
@@ -171,10 +205,16 @@ class SessionReader:
 
     # ------------------------------------------------------------------ raw messages
 
-    def _chunk_messages(self, index: int, ref: ChunkRef) -> list[Message]:
+    def _chunk_messages(self, ref: ChunkRef) -> list[Message]:
         if self._cache is not None and self._cache[0] == ref.offset:
             return self._cache[1]
-        msgs = read_chunk(self.path, self._f, ref)
+        try:
+            msgs = read_chunk(self.path, self._f, ref)
+        except DataError as exc:
+            if not self.skip_corrupt:
+                raise
+            self._record_damage(ref, exc)
+            msgs = []
         self._cache = (ref.offset, msgs)
         return msgs
 
@@ -197,19 +237,22 @@ class SessionReader:
                   if c.end_ns >= lo and (hi is None or c.start_ns < hi)
                   and (wanted is None or c.channel_ids is None or c.channel_ids & wanted)]
         chunks.sort(key=lambda c: (c.start_ns, c.offset))
-        heap: list[tuple[int, int, int, Message]] = [(m.log_time, -1, i, m) for i, m in enumerate(self.layout.loose)
-                                                      if keep(m)]
+        # loose messages (unchunked files) are read when their turn comes: only their refs are in memory
+        heap: list[tuple[int, int, int, Any]] = [
+            (r.log_time, r.offset, 0, r) for r in self.layout.loose
+            if (wanted is None or r.channel_id in wanted) and r.log_time >= lo and (hi is None or r.log_time < hi)]
         heapq.heapify(heap)
         i = 0
         while i < len(chunks) or heap:
             while i < len(chunks) and (not heap or chunks[i].start_ns <= heap[0][0]):
                 ref = chunks[i]
-                for pos, m in enumerate(self._chunk_messages(i, ref)):
+                for pos, m in enumerate(self._chunk_messages(ref)):
                     if keep(m):
                         heapq.heappush(heap, (m.log_time, ref.offset, pos, m))
                 i += 1
             if heap:
-                yield self._wrap(heapq.heappop(heap)[3])
+                item = heapq.heappop(heap)[3]
+                yield self._wrap(item if isinstance(item, Message) else read_loose(self.path, self._f, item))
 
     def _wrap(self, m: Message) -> RecordedMessage:
         ch = self.layout.channels.get(m.channel_id)
@@ -217,7 +260,7 @@ class SessionReader:
             raise DataError(f"{self.path}: message on unknown channel {m.channel_id} at log time {m.log_time}")
         schema = self.layout.schemas.get(ch.schema_id)
         return RecordedMessage(ch.topic, schema.name if schema else "", ch.message_encoding, m.log_time,
-                               m.publish_time, m.sequence, m.data)
+                               m.publish_time, m.sequence, m.data, m.channel_id)
 
     def json_messages(self, topic: str) -> Iterator[tuple[int, dict[str, Any]]]:
         """(log_time_ns, object) of a JSON topic."""
