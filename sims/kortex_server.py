@@ -83,6 +83,8 @@ class TwinFaults:
     arm_fault_after_s: float | None = None  # the arm faults this long into a move (ACTION_ABORT, IN_FAULT)
     stall_action_notifications: bool = False  # START is sent, END/ABORT never are
     ignore_uids: set[int] = field(default_factory=set)  # never answer these (a stalled reply)
+    udp_session_lifetime_s: float | None = None  # UDP (cyclic) sessions expire this long after they open
+    ignore_udp_create_session: bool = False  # UDP CreateSession goes unanswered (a session cannot re-open)
 
 
 @dataclass
@@ -90,6 +92,7 @@ class _Session:
     session_id: int
     conn_timeout_s: float
     session_timeout_s: float
+    opened: float = field(default_factory=time.monotonic)
 
 
 class _Connection:
@@ -135,6 +138,7 @@ class KortexTwinServer:
         self.faults = faults or TwinFaults()
         self.max_frame = max_frame
         self.received: list[tuple[float, str]] = []  # (time, function name) of every request, for tests
+        self.udp_create_sessions = 0  # CreateSession datagrams received (for tests)
         self._server: asyncio.AbstractServer | None = None
         self._udp: asyncio.DatagramTransport | None = None
         self._udp_conns: dict[Any, _Connection] = {}
@@ -333,6 +337,22 @@ class KortexTwinServer:
                 if silence > s.session_timeout_s:
                     log.info("kortex twin: session %d closed after %.2f s of inactivity", s.session_id, silence)
                     conn.session = None
+            lifetime = self.faults.udp_session_lifetime_s
+            if lifetime is not None:
+                for conn in list(self._udp_conns.values()):
+                    if conn.session is not None and now - conn.session.opened > lifetime:
+                        log.info("kortex twin: injected expiry of UDP session %d", conn.session.session_id)
+                        conn.session = None
+
+    def expire_cyclic_sessions(self) -> int:
+        """Fault injection: close every UDP (cyclic) session now, as a controller's session timeout does.
+        Later cyclic requests get INVALID_SESSION. Returns how many were closed."""
+        closed = 0
+        for conn in self._udp_conns.values():
+            if conn.session is not None:
+                conn.session = None
+                closed += 1
+        return closed
 
     # ------------------------------------------------------------------ notifications
 
@@ -597,6 +617,9 @@ class KortexTwinServer:
         reply = FrameHeader.for_uid(FrameType.RESPONSE, h.uid, message_id=h.message_id,
                                     session_id=conn.session.session_id if conn.session else 0)
         if h.uid == UID.CreateSession:
+            self.udp_create_sessions += 1
+            if self.faults.ignore_udp_create_session:
+                return
             try:
                 req = parse_message(pb.CreateSessionInfo, frame.payload, h)
                 asyncio.ensure_future(self._udp_session(conn, req, reply))

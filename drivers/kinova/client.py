@@ -11,8 +11,11 @@ UDP channel (port 10001, :mod:`.cyclic`) has its own session. Design points:
   awaits another RPC. Silence from the controller for ``dead_after_s`` counts as a lost connection;
 - a lost connection fails every pending request and every move waiter at once with
   :class:`KortexConnectionLost`;
+- the UDP cyclic session re-opens itself when the controller drops it (:mod:`.cyclic`); ``on_cyclic_event``
+  reports each loss and re-open, and the failure (:class:`CyclicSessionLost`) when it cannot;
 - SI units everywhere in this API (rad, m, 4x4 poses); degrees and Euler angles only at the wire
-  (:mod:`.units`). Credentials are sent once in CreateSession and never logged or stored.
+  (:mod:`.units`). Credentials are sent in CreateSession and never logged or stored on disk; the UDP
+  channel keeps them in memory to re-open a lost cyclic session.
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ from nbs_edge.drivers.kinova.codec import (
     parse_message,
     sub_error_name,
 )
-from nbs_edge.drivers.kinova.cyclic import UdpChannel
+from nbs_edge.drivers.kinova.cyclic import CyclicEvent, CyclicSessionLost, UdpChannel
 from nbs_edge.drivers.kinova.limits import MotionLimits
 from nbs_edge.drivers.kinova.proto import pb
 from nbs_edge.errors import (
@@ -119,7 +122,7 @@ class KortexClient:
     def __init__(self, host: str, port: int = 10000, udp_port: int | None = None, *, device_id: int = 0,
                  max_frame: int = DEFAULT_MAX_FRAME, request_timeout: float = 10.0, keepalive_period: float = 0.15,
                  max_in_flight: int = 32, limits: MotionLimits | None = None,
-                 dead_after_s: float | None = None) -> None:
+                 dead_after_s: float | None = None, cyclic_reopen_budget_s: float = 5.0) -> None:
         self.host, self.port = host, port
         self.udp_port = port + 1 if udp_port is None else udp_port
         self.device_id = device_id
@@ -132,6 +135,8 @@ class KortexClient:
         self.session_id = 0
         self.stats = ClientStats()
         self.udp: UdpChannel | None = None
+        self.cyclic_reopen_budget_s = cyclic_reopen_budget_s
+        self._cyclic_callbacks: list[Callable[[CyclicEvent], None]] = []
         self.keepalive_paused = False  # test hook: silence the keep-alive task
         self._max_in_flight = max_in_flight
         self._in_flight: asyncio.Semaphore | None = None
@@ -181,7 +186,10 @@ class KortexClient:
         self._tasks.append(asyncio.ensure_future(self._keepalive_loop()))
         log.info("kortex %s: session %d open", self.where, self.session_id)
         if udp:
-            self.udp = UdpChannel(self.host, self.udp_port, self.device_id)
+            self.udp = UdpChannel(self.host, self.udp_port, self.device_id,
+                                  reopen_budget_s=self.cyclic_reopen_budget_s)
+            for cb in self._cyclic_callbacks:
+                self.udp.on_event(cb)
             try:
                 await self.udp.open(username, password, session_inactivity_ms, connection_inactivity_ms)
             except BaseException:
@@ -220,6 +228,18 @@ class KortexClient:
 
     def on_disconnect(self, callback: Callable[[Exception], None]) -> None:
         self._disconnect_callbacks.append(callback)
+
+    @property
+    def cyclic_failure(self) -> CyclicSessionLost | None:
+        """Why cyclic feedback stopped for good (the session was lost and not re-opened), else None."""
+        return self.udp.failure if self.udp is not None else None
+
+    def on_cyclic_event(self, callback: Callable[[CyclicEvent], None]) -> None:
+        """``callback(event)`` (on the client's loop) when the UDP cyclic session is lost, re-opened, or lost
+        for good (``event.kind == "session_failed"``, ``event.error`` a CyclicSessionLost: stop the arm)."""
+        self._cyclic_callbacks.append(callback)
+        if self.udp is not None:
+            self.udp.on_event(callback)
 
     def _connection_lost(self, reason: str) -> None:
         if self._lost is not None:
