@@ -14,9 +14,10 @@ import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-FOUNDATION = {"errors", "geometry", "config"}
+FOUNDATION = {"errors", "geometry", "config", "storage"}
 ALLOWED: dict[str, set[str]] = {
     "errors": set(),
+    "storage": {"errors", "config"},  # atomic writes, free-space checks
     "geometry": {"errors"},
     "config": {"errors", "registry"},  # loading a config asks the registry which backends exist and their options
     "hal": {"errors", "geometry"},
