@@ -400,6 +400,9 @@ class RecordingConfig(Section):
     depth_encoding: Literal["16UC1", "32FC1"] = "16UC1"
     chunk_size_bytes: int = Field(1 << 20, gt=0, le=1 << 20, description="zstd chunks at most this large (<= 1048576)")
     flush_interval_s: float = Field(1.0, gt=0, le=1.0, description="flush at least this often")
+    free_space_margin_mb: float = Field(256.0, ge=0, le=1e7, description="before a run starts, the free disk must "
+                                        "hold the session's estimated size plus this margin (MiB)")
+    low_space: Literal["refuse", "warn"] = Field("refuse", description="below that: refuse to start, or only warn")
 
 
 # --------------------------------------------------------------------------- root

@@ -145,14 +145,17 @@ class SimWorld:
 
     def camera_view(self, seq: int, T_base_camera: np.ndarray | None = None, device_id: str = "camera0",
                     provenance: Provenance | None = None) -> SimView:
-        """Frame ``seq`` at the true pose (default: the arm's current camera pose), with its ground truth."""
+        """Frame ``seq`` at the true pose (default: the arm's current camera pose), with its ground truth.
+
+        The frame is stamped when its pose is taken (the exposure), before it is rendered: a frame
+        whose render ends after a move ended still carries the time its pose was read."""
+        prov = provenance or Provenance.now(device_id, int(seq))
         T_true = self.T_base_camera if T_base_camera is None else check_pose(T_base_camera, "T_base_camera")
         truth = self.render_truth(T_true)
         rng = self.frame_rng(seq)
         color = self.rgbd.measure_color(truth, rng)
         depth = self.rgbd.measure_depth(truth, rng)
         T_reported = self.pose_noise.perturb(T_true, rng)
-        prov = provenance or Provenance.now(device_id, int(seq))
         frame = RgbdFrame(color, depth, self.camera, prov, T_reported)
         return SimView(frame, truth, T_true.copy(), ViewTruth.from_render(truth, view_seed(self.scene.seed, seq)))
 

@@ -76,6 +76,18 @@ def session_folder(out: Path | None, runs_dir: Path | None, cfg: NbsConfig) -> t
     return folder, False
 
 
+def with_credentials(cfg: NbsConfig, source: Path | None) -> NbsConfig:
+    """A resumed session's config (which never holds secrets) with the arm's credentials of the original
+    config file, when it had any and still exists; else they come from the environment as usual."""
+    if source is None or not source.is_file():
+        return cfg
+    original = load_config(source)
+    for key in ("username", "password"):
+        if getattr(cfg.arm, key) is None and getattr(original.arm, key) is not None:
+            setattr(cfg.arm, key, getattr(original.arm, key))
+    return cfg
+
+
 def run(config: Path | None = typer.Option(None, "--config", "-c", help="TOML config"),
         mock: bool = typer.Option(False, "--mock", help="sim twins on the default scene"),
         scene: str | None = typer.Option(None, "--scene", help="sim scene name (with --mock)"),
@@ -100,16 +112,18 @@ def run(config: Path | None = typer.Option(None, "--config", "-c", help="TOML co
             cfg = build_config(config, mock, scene, replay, steps)
             out_dir, resuming = session_folder(out, runs_dir, cfg)
             state = read_state(SessionPaths(out_dir)) if resuming else {}
+        source = config.resolve() if config is not None else None
         if resuming:
             if state.get("finished", False):
                 typer.echo(f"{out_dir}: this session finished (step {state.get('step')}, "
                            f"{len(state.get('views', []))} views); nothing to resume")
                 raise typer.Exit(0)
-            cfg = load_config(out_dir / "config.toml")
+            source = Path(state["config_path"]) if state.get("config_path") else None
+            cfg = with_credentials(load_config(out_dir / "config.toml"), source)
     except NbsEdgeError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
-    sup = Supervisor(cfg, out_dir, resume=resuming, progress=not quiet)
+    sup = Supervisor(cfg, out_dir, resume=resuming, progress=not quiet, config_source=source)
     outcome = asyncio.run(sup.run())
     console = Console()
     if sup.metrics:

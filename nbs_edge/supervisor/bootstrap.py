@@ -1,49 +1,75 @@
-"""Bootstrap: the initial views, lifting them into the first Gaussians, or restoring a killed run."""
+"""Bootstrap: the initial views, lifting them into the first Gaussians, or restoring a killed run.
+
+Resume works from any point: state.json exists from the first recorded view on. Killed during the
+initial views, a run resumes with the views it recorded and captures the rest; killed later, it
+loads the last checkpoint (or the previous one, when the last is damaged) and adds every view
+recorded after it. A restore that fails changes no file.
+"""
 
 from __future__ import annotations
 
 import asyncio
+from dataclasses import dataclass
+from pathlib import Path
 
+import numpy as np
 import torch
 
-from nbs_edge.errors import ArmFaultError, DeviceOperationError
+from nbs_edge.errors import ArmFaultError, DataError, DeviceOperationError
+from nbs_edge.priors.lifting import lift_views
+from nbs_edge.priors.views import PriorView
+from nbs_edge.splat.checkpoint import read_checkpoint
 from nbs_edge.splat.model import Gaussians
 from nbs_edge.splat.trainer import Trainer
-from nbs_edge.supervisor.acquisition import Acquired, Acquisition
+from nbs_edge.splat.views import TrainingView
+from nbs_edge.supervisor.acquisition import Acquisition
 from nbs_edge.supervisor.events import Event
 from nbs_edge.supervisor.policies import CriticalFailure
-from nbs_edge.supervisor.session import read_state, recorded_views
+from nbs_edge.supervisor.session import RecordedView, read_state, recorded_views
 from nbs_edge.supervisor.state import RunState
 
 
-async def initial_views(run: RunState, acq: Acquisition) -> None:
-    """Capture ``supervisor.initial_views`` views at feasible poses, record each, lift, start the trainer."""
+@dataclass(frozen=True, eq=False)
+class LiftInput:
+    """What lifting needs of one initial view."""
+
+    view: TrainingView
+    prior_view: PriorView
+    depth: np.ndarray  # [H, W] per-mask aligned depth
+    object_mask: np.ndarray | None  # [H, W] bool
+
+
+async def initial_views(run: RunState, acq: Acquisition, have: list[LiftInput] | None = None) -> None:
+    """Capture views at feasible poses until ``supervisor.initial_views`` are recorded (``have`` are
+    recorded already), recording each and the session state; then lift and start the trainer."""
     cfg = run.cfg
     n = cfg.supervisor.initial_views
+    got: list[LiftInput] = list(have or [])
     state = await run.rig.arm.state()
-    cands = await asyncio.to_thread(acq.candidates.propose, state.joint_positions, 3 * n)
-    if len(cands) < n:
-        raise CriticalFailure(f"initial views: only {len(cands)} of {n} feasible poses found")
-    got: list[Acquired] = []
+    cands = await asyncio.to_thread(acq.candidates.propose, state.joint_positions, 3 * (n - len(got)))
+    if len(cands) < n - len(got):
+        raise CriticalFailure(f"initial views: only {len(cands)} of {n - len(got)} feasible poses found")
+    first = True
     for cand in cands:
         if len(got) >= n:
             break
         try:
-            view = await acq.acquire(cand, first=not got, kind="init")
+            a = await acq.acquire(cand, first=first, kind="init")
         except DeviceOperationError as exc:
             if isinstance(exc, ArmFaultError):
                 raise
             run.events.emit(Event("fallback", "initial_views", f"pose skipped: {exc}"))
             continue
+        first = False
         acq.candidates.mark_taken(cand)
-        await acq.record(view, 0, "initial")
-        got.append(view)
-        run.stats.initial_positions.append(view.view.T_world_camera[:3, 3].tolist())
+        await acq.record(a, 0, "initial")
+        got.append(LiftInput(a.view, a.prior_view, a.priors.depth, a.priors.object_mask))
+        run.stats.initial_positions.append(a.view.T_world_camera[:3, 3].tolist())
+        await asyncio.to_thread(run.save_state, [g.view.name for g in got], "initial_views")
     if len(got) < n:
         raise CriticalFailure(f"initial views: captured {len(got)} of {n}")
-    assert run.pipeline is not None
-    lifted = await asyncio.to_thread(run.pipeline.lift, [g.prior_view for g in got], [g.priors for g in got],
-                                     cfg.scene.seed)
+    lifted = await asyncio.to_thread(lift_views, [g.prior_view for g in got], [g.depth for g in got],
+                                     cfg.priors.lifting, [g.object_mask for g in got], cfg.scene.seed)
     t = lifted.as_tensors()
     extras = torch.where(t["is_object"], 2.0, -2.0).reshape(-1, 1).float()
     model = Gaussians.create(t["means"], t["scales"], t["quats"], t["opacities"], t["colors"], extras,
@@ -54,25 +80,89 @@ async def initial_views(run: RunState, acq: Acquisition) -> None:
     await asyncio.to_thread(run.checkpoint)
 
 
-async def restore(run: RunState) -> None:
-    """Resume: the checkpoint, then every recorded view the checkpoint does not hold."""
+def _lift_input(rec: RecordedView) -> LiftInput:
+    """A recorded initial view as lifting input (the recorded frame colour is the uint8 image exactly)."""
+    v = rec.view
+    rgb = np.clip(np.rint(v.image.numpy() * 255.0), 0, 255).astype(np.uint8)
+    depth = v.depth.numpy() if v.depth is not None else np.zeros(rgb.shape[:2], np.float32)
+    mask = v.object_mask.numpy() > 0.5 if v.object_mask is not None else None
+    return LiftInput(v, PriorView(rgb, depth, v.camera, v.T_world_camera, v.name), depth, mask)
+
+
+def _recorded(run: RunState) -> list[RecordedView]:
+    """Every view in the session's earlier recordings, in order (an unreadable file is an event, not a stop)."""
+    out: list[RecordedView] = []
+    for path in run.paths.recordings():
+        try:
+            out += recorded_views(path, run.cfg.camera.id)
+        except DataError as exc:
+            run.events.emit(Event("fallback", "resume", f"{path.name}: unreadable, its views skipped: {exc}"))
+    return out
+
+
+def _load_trainer(run: RunState) -> tuple[Trainer, dict, Path] | None:
+    """The trainer from last.pt, else prev.pt (with an event saying why); None when neither exists."""
     cfg = run.cfg
+    errors = []
+    for path in (run.paths.checkpoint, run.paths.previous_checkpoint):
+        if not path.is_file():
+            continue
+        trainer = Trainer(Gaussians.empty(cfg.splat.sh_degree, 1), [], cfg.train, cfg.splat, seed=cfg.scene.seed)
+        try:
+            state = read_checkpoint(path)
+            trainer.load_state_dict(state)
+        except DataError as exc:
+            errors.append(str(exc))
+            run.events.emit(Event("fallback", "resume", f"{path.name} is damaged ({exc}); trying the previous one"))
+            continue
+        if errors:
+            run.events.emit(Event("resumed", "checkpoint", f"resumed from {path.name}: {'; '.join(errors)}"))
+        return trainer, dict(state.get("run", {})), path
+    if errors:
+        raise CriticalFailure(f"{run.paths.root}: no usable checkpoint ({'; '.join(errors)}); files left as they were")
+    return None
+
+
+@dataclass(frozen=True, eq=False)
+class ResumePlan:
+    """What a resume found, read before this run opens its own recording (so a failed one writes nothing)."""
+
+    state: dict
+    loaded: tuple[Trainer, dict, Path] | None  # (trainer, schedule, checkpoint file), None: no checkpoint yet
+    recorded: list[RecordedView]
+
+
+def plan_resume(run: RunState) -> ResumePlan:
+    """Read state.json, the checkpoint (falling back to prev.pt) and every recorded view (blocking)."""
     state = read_state(run.paths)
-    if not run.paths.checkpoint.is_file():
-        raise CriticalFailure(f"{run.paths.root}: no checkpoint to resume from")
-    trainer = Trainer(Gaussians.empty(cfg.splat.sh_degree, 1), [], cfg.train, cfg.splat, seed=cfg.scene.seed)
-    await asyncio.to_thread(trainer.load_checkpoint, run.paths.checkpoint)
+    return ResumePlan(state, _load_trainer(run), _recorded(run))
+
+
+async def restore(run: RunState, acq: Acquisition, plan: ResumePlan) -> None:
+    """Resume: the checkpoint and every view recorded after it, or the initial views recorded so far."""
+    cfg, state = run.cfg, plan.state
+    if plan.loaded is None:  # killed during the initial views: keep those recorded, capture the rest
+        have = [_lift_input(r) for r in plan.recorded if r.kind == "initial"][: cfg.supervisor.initial_views]
+        run.next_index = max(int(state.get("next_index", 0)), len(have))
+        run.stats.initial_positions = [h.view.T_world_camera[:3, 3].tolist() for h in have]
+        run.events.emit(Event("resumed", "initial_views", f"{len(have)} of {cfg.supervisor.initial_views} initial "
+                              "views recorded; capturing the rest", {"recovered_views": len(have)}))
+        await initial_views(run, acq, have)
+        return
+    trainer, schedule, _path = plan.loaded
     have = {v.name for v in trainer.views}
+    view_steps = list(schedule.get("view_steps", state.get("view_steps", [])))
     recovered = 0
-    for path in run.paths.recordings()[:-1]:  # the last one is the file this run just opened
-        for view in await asyncio.to_thread(recorded_views, path, cfg.camera.id):
-            if view.name not in have:
-                trainer.add_view(view)
-                have.add(view.name)
-                recovered += 1
+    for r in plan.recorded:
+        if r.view.name not in have:
+            trainer.add_view(r.view)
+            have.add(r.view.name)
+            recovered += 1
+            if r.kind == "nbv":
+                view_steps.append(max(r.step, trainer.step_count))
     run.trainer = trainer
-    run.stats.view_steps = list(state.get("view_steps", []))
-    run.next_index = max(int(state.get("next_index", 0)), len(trainer.views))
+    run.stats.view_steps = view_steps
+    run.next_index = max(int(schedule.get("next_index", state.get("next_index", 0))), len(trainer.views))
     for v in trainer.views:
         (run.stats.initial_positions if v.name.startswith("init") else run.stats.chosen_positions).append(
             v.T_world_camera[:3, 3].tolist())

@@ -36,8 +36,16 @@ class EventLog:
         self._sinks: list[EventSink] = []
         self._lock = threading.Lock()
 
-    def add_sink(self, sink: EventSink) -> None:
-        self._sinks.append(sink)
+    def add_sink(self, sink: EventSink, replay: bool = True) -> None:
+        """Forward every later event to ``sink``; with ``replay``, the events emitted so far first."""
+        with self._lock:
+            earlier = list(self._events) if replay else []
+            self._sinks.append(sink)
+        for event in earlier:
+            try:
+                sink("/events", event.to_json(), event.t_host_ns)
+            except Exception:  # noqa: BLE001
+                log.exception("event sink failed for %s", event.kind)
 
     def emit(self, event: Event, topic: str = "/events") -> Event:
         with self._lock:

@@ -24,6 +24,7 @@ from nbs_edge.hal.rig import Rig
 from nbs_edge.priors.pipeline import PriorPipeline
 from nbs_edge.recording import SessionWriter
 from nbs_edge.splat.threads import apply_thread_config
+from nbs_edge.storage import atomic_write_text, check_free_space, estimate_session_bytes
 from nbs_edge.supervisor import bootstrap, finish
 from nbs_edge.supervisor.acquisition import Acquisition
 from nbs_edge.supervisor.events import Event, EventLog
@@ -43,7 +44,7 @@ class Supervisor:
 
     def __init__(self, cfg: NbsConfig, out_dir: Path, resume: bool = False, progress: bool = True,
                  on_rig: Callable[[Supervisor], None] | None = None, rig: Rig | None = None,
-                 notifier: SystemdNotifier | None = None) -> None:
+                 notifier: SystemdNotifier | None = None, config_source: Path | None = None) -> None:
         """``rig`` defaults to ``registry.build_rig(cfg)``; ``on_rig(supervisor)`` is called once it
         exists, before anything connects (tests inject faults there)."""
         self.cfg = cfg
@@ -57,6 +58,8 @@ class Supervisor:
         self.state: RunState | None = None
         self.acquisition: Acquisition | None = None
         self.metrics: dict[str, Any] = {}
+        self.config_source = config_source
+        self._resume_plan: bootstrap.ResumePlan | None = None
 
     # the run's parts, for tests and benchmarks
     arm = property(lambda self: self.rig.arm if self.rig is not None else None)
@@ -69,23 +72,36 @@ class Supervisor:
 
     async def run(self) -> Outcome:
         apply_thread_config(self.cfg.splat)  # the run's entry point sets the thread counts
-        cleanup = [CleanupStep("stop arm", self._stop_arm), CleanupStep("stop training", self._stop_training),
+        cleanup = [CleanupStep("stop arm", self._stop_arm, before_forced_exit=True),
+                   CleanupStep("stop training", self._stop_training),
                    CleanupStep("checkpoint", self._checkpoint), CleanupStep("close recording", self._close_writer),
                    CleanupStep("close devices", self._close_devices)]
-        outcome = await run_main(self._main(), cleanup, self.cfg.supervisor.shutdown_timeout_s)
+        outcome = await run_main(self._main(), cleanup, self.cfg.supervisor.shutdown_timeout_s,
+                                 on_signal=self._on_signal)
         self.notifier.stopping(outcome.reason)
         if outcome.exit_code != 0:
             log.error("run ended: %s", outcome.reason)
         return outcome
 
+    def _on_signal(self, name: str, count: int) -> None:
+        what = {1: "stopping: arm first, then training, checkpoint, recording, devices",
+                2: "ignored while cleanup runs"}.get(count, "forced exit once the arm stop is sent")
+        self.events.emit(Event("stopped" if count == 1 else "signal", "lifecycle", f"{name}: {what}",
+                               {"signal": name, "count": count}))
+
     async def _main(self) -> None:
         self.paths.make()
+        rec = self.cfg.recording
+        check_free_space(self.paths.root, estimate_session_bytes(self.cfg).total_bytes,
+                         int(rec.free_space_margin_mb * (1 << 20)), refuse=rec.low_space == "refuse")
         if self.rig is None:  # config errors and absent devices fail here, before anything moves
             self.rig = registry.build_rig(self.cfg)
-        run = self.state = RunState(self.cfg, self.paths, self.rig, self.events)
+        run = self.state = RunState(self.cfg, self.paths, self.rig, self.events, self.config_source)
         if self._on_rig is not None:
             self._on_rig(self)
         await self.rig.connect()
+        if self.resume:  # read everything first: a resume that fails here has written nothing
+            self._resume_plan = await asyncio.to_thread(bootstrap.plan_resume, run)
         self._open_recording(run)
         models = self.rig.truth.prior_models()
         run.pipeline = await asyncio.to_thread(PriorPipeline.from_config, self.cfg.priors, *(
@@ -109,8 +125,8 @@ class Supervisor:
     async def _work(self) -> None:
         run, acq = self.state, self.acquisition
         assert run is not None and acq is not None
-        if self.resume:
-            await bootstrap.restore(run)
+        if self._resume_plan is not None:
+            await bootstrap.restore(run, acq, self._resume_plan)
         else:
             await bootstrap.initial_views(run, acq)
         await self._train_and_acquire()
@@ -216,7 +232,8 @@ class Supervisor:
     # ------------------------------------------------------------------ recording and cleanup
 
     def _open_recording(self, run: RunState) -> None:
-        self.paths.config.write_text(config_to_toml(self.cfg, secrets=False))
+        if not self.resume:  # the run folder's config never holds a secret; a resume keeps the file it found
+            atomic_write_text(self.paths.config, config_to_toml(self.cfg, secrets=False), what="session config")
         w = run.writer = SessionWriter(self.paths.next_recording(), self.cfg.recording,
                                        metadata={"kind": "nbs_session"})
         self.events.add_sink(lambda topic, payload, t: w.write_json(topic, payload, t, schema_name="nbs.Event")
@@ -226,6 +243,7 @@ class Supervisor:
         arm = self.arm
         if arm is not None and arm.connected:
             await arm.stop()
+            log.info("arm '%s': stop sent", arm.device_id)
 
     async def _stop_training(self) -> None:
         if self.thread is not None:

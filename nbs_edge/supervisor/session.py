@@ -4,8 +4,9 @@ Layout::
 
     DIR/config.toml          the effective config of the run
     DIR/session.mcap         everything recorded (a resumed run appends session.resume-<k>.mcap)
-    DIR/state.json           step, views added, finished flag (rewritten atomically)
-    DIR/checkpoints/last.pt  latest checkpoint (model, optimizer, strategy, RNG, step, views)
+    DIR/state.json           step, views, schedule, finished flag (rewritten atomically, from the first view on)
+    DIR/checkpoints/last.pt  latest checkpoint (model, optimizer, strategy, RNG, step, views, schedule)
+    DIR/checkpoints/prev.pt  the checkpoint before it (resume falls back to it when last.pt is damaged)
     DIR/model.ply            final model (3DGS PLY)
     DIR/metrics.json         held-out metrics and run figures
     DIR/report/*.png         figures
@@ -13,13 +14,14 @@ Layout::
 Every added view is recorded with the data the trainer used, so a killed run can rebuild views
 added after its last checkpoint: the frame (``/camera/<id>/...``), the per-mask aligned depth and
 the globally aligned depth (``/priors/<id>/depth``, ``/priors/<id>/depth_global``, 32FC1), the
-object mask (``/priors/<id>/object_mask``, mono8) and a ``/views`` record joining them by sequence.
+object mask (``/priors/<id>/object_mask``, mono8) and a ``/views`` record joining them by sequence
+(with the view's kind and the training step it joined at). No secret is ever written here: resume
+takes the arm's credentials from the environment or from the original config file.
 """
 
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,8 +32,10 @@ from nbs_edge.errors import ConfigError, DataError
 from nbs_edge.hal.readings import RgbdFrame
 from nbs_edge.recording import SessionReader, SessionWriter
 from nbs_edge.splat.views import TrainingView
+from nbs_edge.storage import atomic_write_text
 
 VIEWS_TOPIC = "/views"
+MCAP_MAGIC_BYTES = 8  # a shorter file holds nothing (a write that failed before the magic, e.g. disk full)
 
 
 def priors_topic(camera_id: str, name: str) -> str:
@@ -55,6 +59,10 @@ class SessionPaths:
         return self.root / "checkpoints" / "last.pt"
 
     @property
+    def previous_checkpoint(self) -> Path:
+        return self.root / "checkpoints" / "prev.pt"
+
+    @property
     def ply(self) -> Path:
         return self.root / "model.ply"
 
@@ -73,10 +81,15 @@ class SessionPaths:
         return ([first] if first.exists() else []) + extra
 
     def next_recording(self) -> Path:
+        """The file this run records to: session.mcap, else the next continuation; a trailing
+        continuation that holds nothing at all (shorter than the MCAP magic) is reused, never skipped."""
         existing = self.recordings()
         if not existing:
             return self.root / "session.mcap"
-        return self.root / f"session.resume-{len(existing)}.mcap"
+        last = existing[-1]
+        if len(existing) > 1 and last.stat().st_size < MCAP_MAGIC_BYTES:
+            return last
+        return self.root / f"session.resume-{int(last.stem.rsplit('-', 1)[1]) + 1 if len(existing) > 1 else 1}.mcap"
 
     def make(self) -> None:
         self.report.mkdir(parents=True, exist_ok=True)
@@ -84,10 +97,8 @@ class SessionPaths:
 
 
 def write_state(paths: SessionPaths, state: dict[str, Any]) -> None:
-    """Atomic rewrite of state.json."""
-    tmp = paths.state.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(state, indent=2))
-    os.replace(tmp, paths.state)
+    """Atomic rewrite of state.json (StorageFullError on a full disk, the old file kept)."""
+    atomic_write_text(paths.state, json.dumps(state, indent=2), what="session state")
 
 
 def read_state(paths: SessionPaths) -> dict[str, Any]:
@@ -133,11 +144,23 @@ def record_view(writer: SessionWriter, frame: RgbdFrame, view: TrainingView, cam
     writer.flush()  # durable before the view joins training: a crash cannot lose a view the model has seen
 
 
-def recorded_views(path: Path, camera_id: str) -> list[TrainingView]:
-    """Rebuild the TrainingViews recorded in one session MCAP (a truncated file is read as far as it goes)."""
+@dataclass(frozen=True, eq=False)
+class RecordedView:
+    """A view rebuilt from a recording, with its ``/views`` record: kind ("initial", "nbv") and join step."""
+
+    view: TrainingView
+    kind: str
+    step: int
+
+
+def recorded_views(path: Path, camera_id: str) -> list[RecordedView]:
+    """Rebuild the views recorded in one session MCAP (a truncated file is read as far as it goes, an
+    empty one holds none)."""
     from nbs_edge.recording import codec
 
-    out: list[TrainingView] = []
+    if path.stat().st_size < MCAP_MAGIC_BYTES:
+        return []
+    out: list[RecordedView] = []
     with SessionReader(path) as reader:
         records = {int(m["seq"]): m for _, m in reader.json_messages(VIEWS_TOPIC)}
         if not records:
@@ -145,15 +168,16 @@ def recorded_views(path: Path, camera_id: str) -> list[TrainingView]:
         images: dict[str, dict[int, np.ndarray]] = {}
         for name in ("depth", "depth_global", "object_mask"):
             topic = priors_topic(camera_id, name)
-            images[name] = {m.sequence: codec.decode_raw(m.data, topic)[0] for m in reader.messages([topic])}
+            images[name] = {m.sequence: codec.decode_raw(m.data, topic)[0].copy() for m in reader.messages([topic])}
         frames = {f.provenance.seq: f for f in reader.rgbd_frames(camera_id) if f.provenance.seq in records}
         for seq, rec in sorted(records.items()):
             f = frames.get(seq)
             if f is None:  # its frame was in the lost tail of a truncated file
                 continue
             mask = images["object_mask"].get(seq)
-            out.append(TrainingView(f.color.astype(np.float32) / 255.0, f.intrinsics,
-                                    np.asarray(rec["T_world_camera"], dtype=np.float64),
-                                    depth=images["depth"].get(seq), mono_depth=images["depth_global"].get(seq),
-                                    object_mask=None if mask is None else mask.astype(np.float32), name=rec["name"]))
+            view = TrainingView(f.color.astype(np.float32) / 255.0, f.intrinsics,
+                                np.asarray(rec["T_world_camera"], dtype=np.float64),
+                                depth=images["depth"].get(seq), mono_depth=images["depth_global"].get(seq),
+                                object_mask=None if mask is None else mask.astype(np.float32), name=rec["name"])
+            out.append(RecordedView(view, str(rec.get("kind", "nbv")), int(rec.get("step", 0))))
     return out

@@ -7,12 +7,14 @@ import contextlib
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, TypeVar
 
 from nbs_edge.config import NbsConfig
 from nbs_edge.hal.rig import Rig
 from nbs_edge.priors.pipeline import PriorPipeline
 from nbs_edge.recording import SessionWriter
+from nbs_edge.splat.checkpoint import write_checkpoint
 from nbs_edge.splat.trainer import Trainer
 from nbs_edge.splat.views import TrainingView
 from nbs_edge.supervisor.events import EventLog
@@ -54,8 +56,10 @@ class RunStats:
 class RunState:
     """What the stages of one run share; the supervisor creates it once the rig is built."""
 
-    def __init__(self, cfg: NbsConfig, paths: SessionPaths, rig: Rig, events: EventLog) -> None:
+    def __init__(self, cfg: NbsConfig, paths: SessionPaths, rig: Rig, events: EventLog,
+                 config_source: Path | None = None) -> None:
         self.cfg = cfg
+        self.config_source = config_source  # the user's config file (resume reads the arm's credentials there)
         self.paths = paths
         self.rig = rig
         self.events = events
@@ -83,18 +87,24 @@ class RunState:
 
     # ------------------------------------------------------------------ durable state
 
-    def save_state(self) -> None:
-        """Rewrite state.json atomically (step, views, schedule, finished flag)."""
-        assert self.trainer is not None
-        write_state(self.paths, {"step": self.trainer.step_count, "views": [v.name for v in self.trainer.views],
-                                 "view_steps": self.stats.view_steps, "finished": self.finished,
-                                 "next_index": self.next_index})
+    def schedule(self) -> dict[str, Any]:
+        """What resume needs besides the model: the selection schedule so far and the view numbering."""
+        return {"view_steps": list(self.stats.view_steps), "next_index": self.next_index, "finished": self.finished}
+
+    def save_state(self, views: list[str] | None = None, phase: str = "training") -> None:
+        """Rewrite state.json atomically: step, views, schedule, finished flag, phase, the config file."""
+        step = self.trainer.step_count if self.trainer is not None else 0
+        names = views if views is not None else [v.name for v in self.trainer.views] if self.trainer else []
+        write_state(self.paths, {"step": step, "views": names, **self.schedule(), "phase": phase,
+                                 "config_path": str(self.config_source) if self.config_source else None})
 
     def checkpoint(self) -> None:
-        """Checkpoint and state.json (blocking; between steps or with training stopped)."""
+        """Checkpoint (with the schedule, the previous one kept as prev.pt) and state.json; blocking,
+        between steps or with training stopped. A full disk raises StorageFullError, files untouched."""
         if self.trainer is None:
             return
-        self.trainer.save_checkpoint(self.paths.checkpoint)
+        write_checkpoint({**self.trainer.state_dict(), "run": self.schedule()}, self.paths.checkpoint,
+                         keep_previous=self.paths.previous_checkpoint)
         self.save_state()
 
     async def checkpoint_async(self) -> None:
