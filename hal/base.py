@@ -7,7 +7,9 @@ Backends subclass :class:`DeviceBase`, implement ``_open``/``_close`` and publis
 from __future__ import annotations
 
 import asyncio
+import logging
 import time
+from collections.abc import Callable
 from typing import Any, Generic, TypeVar
 
 from nbs_edge.hal.errors import DeviceTimeoutError, NotConnectedError, StaleReadingError
@@ -85,8 +87,15 @@ class ReadingBuffer(Generic[R]):
         return self._latest
 
 
+NoticeSink = Callable[[str, str, dict[str, Any]], None]  # (kind, message, data)
+
+
 class DeviceBase:
-    """Idempotent connect/close and async context manager; subclasses implement _open/_close."""
+    """Idempotent connect/close and async context manager; subclasses implement _open/_close.
+
+    A device tells its owner what happened on its own (a lost link re-opened, feedback lost) through
+    ``set_notice_sink``; the supervisor records those notices as ``/events``.
+    """
 
     kind: str = "device"
 
@@ -94,6 +103,19 @@ class DeviceBase:
         self.device_id = device_id
         self._connected = False
         self._lock: asyncio.Lock | None = None
+        self._notice_sink: NoticeSink | None = None
+
+    def set_notice_sink(self, sink: NoticeSink | None) -> None:
+        """Where ``_notice`` goes (called from any thread: the sink must be thread-safe)."""
+        self._notice_sink = sink
+
+    def _notice(self, kind: str, message: str, data: dict[str, Any] | None = None) -> None:
+        sink = self._notice_sink
+        if sink is not None:
+            try:
+                sink(kind, message, dict(data or {}))
+            except Exception:  # noqa: BLE001 - telling must never break the device
+                logging.getLogger("nbs_edge.hal").exception("notice sink failed for %s", kind)
 
     @property
     def connected(self) -> bool:

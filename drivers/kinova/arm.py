@@ -62,6 +62,7 @@ class KortexArm(DeviceBase):
         self._arm_state = pb.ARMSTATE_SERVOING_READY
         self._estopped = False
         self._disconnected = False
+        self._cyclic_lost: str | None = None  # why feedback stopped for good (the arm is then in fault)
 
     @classmethod
     def from_config(cls, cfg: Any, context: dict) -> KortexArm:
@@ -115,6 +116,7 @@ class KortexArm(DeviceBase):
         self.client = KortexClient(host, port, device_id=0, request_timeout=cfg.request_timeout_s,
                                    keepalive_period=cfg.keepalive_period_s, limits=limits)
         self.client.on_disconnect(self._on_disconnect)
+        self.client.on_cyclic_event(self._on_cyclic_event)
         await self.client.connect(user, password, session_inactivity_ms=self._session_ms,
                                   connection_inactivity_ms=self._conn_ms, udp=self._cyclic)
         await self.client.set_servoing_mode(pb.SINGLE_LEVEL_SERVOING)
@@ -141,6 +143,13 @@ class KortexArm(DeviceBase):
         if self._io_thread is not None:
             await asyncio.to_thread(self._io_thread.stop)
 
+    def _on_cyclic_event(self, event: Any) -> None:
+        """The UDP cyclic session was lost, re-opened, or lost for good (then: fault, so the run stops the arm)."""
+        self._notice(f"cyclic_{event.kind}", event.message, event.data)
+        if event.kind == "session_failed":
+            self._cyclic_lost = event.message
+            log.error("arm '%s': %s", self.device_id, event.message)
+
     def _on_disconnect(self, exc: Exception) -> None:
         self._disconnected = True
         log.error("arm '%s': %s; the controller stops motions on its connection inactivity timeout",
@@ -155,7 +164,7 @@ class KortexArm(DeviceBase):
             return ArmMode.DISCONNECTED
         if self._estopped:
             return ArmMode.ESTOP
-        if self._arm_state in _FAULT_STATES:
+        if self._arm_state in _FAULT_STATES or self._cyclic_lost:
             return ArmMode.FAULT
         if self._arm_state in _MOVING_STATES:
             return ArmMode.MOVING
@@ -166,6 +175,8 @@ class KortexArm(DeviceBase):
             return ("emergency_stop",)
         if self._arm_state in _FAULT_STATES:
             return ("ARMSTATE_IN_FAULT",)
+        if self._cyclic_lost:
+            return (f"cyclic feedback lost: {self._cyclic_lost}",)
         return ()
 
     def _make_state(self, q: np.ndarray, T: np.ndarray) -> ArmState:
@@ -231,7 +242,7 @@ class KortexArm(DeviceBase):
     # ------------------------------------------------------------------ motion
 
     def _check_not_faulted(self) -> None:
-        if self._estopped or self._arm_state in _FAULT_STATES:
+        if self._estopped or self._arm_state in _FAULT_STATES or self._cyclic_lost:
             raise ArmFaultError(f"arm '{self.device_id}': in fault ({', '.join(self._faults())}); clear_faults() first")
 
     async def _settled_state(self) -> ArmState:

@@ -83,6 +83,10 @@ class Supervisor:
             log.error("run ended: %s", outcome.reason)
         return outcome
 
+    def _notice_sink(self, dev: Any) -> Callable[[str, str, dict[str, Any]], None]:
+        stage = f"{getattr(dev, 'kind', 'device')}:{dev.device_id}"
+        return lambda kind, message, data: self.events.emit(Event(kind, stage, message, data))
+
     def _on_signal(self, name: str, count: int) -> None:
         what = {1: "stopping: arm first, then training, checkpoint, recording, devices",
                 2: "ignored while cleanup runs"}.get(count, "forced exit once the arm stop is sent")
@@ -97,6 +101,9 @@ class Supervisor:
         if self.rig is None:  # config errors and absent devices fail here, before anything moves
             self.rig = registry.build_rig(self.cfg)
         run = self.state = RunState(self.cfg, self.paths, self.rig, self.events, self.config_source)
+        for dev in self.rig.devices:  # what devices notice on their own (a feedback link re-opened) -> /events
+            if hasattr(dev, "set_notice_sink"):
+                dev.set_notice_sink(self._notice_sink(dev))
         if self._on_rig is not None:
             self._on_rig(self)
         await self.rig.connect()
