@@ -15,7 +15,16 @@ kinematics (:mod:`nbs_edge.sims.kortex_twin_arm`). Twin choices where the robot 
 Fault injection (:class:`TwinFaults`, mutable while running): a connection dropped mid-move, delayed
 or reversed replies, error replies, an arm fault during a move, a stalled action notification.
 Credentials come from the constructor (CLI options / env); with none configured the twin accepts
-any non-empty user and password and says so in its log.
+any non-empty user and password and says so in its log (the standalone CLI refuses to start that
+way unless ``--insecure``).
+
+Hardening (it is also a test server people run on shared machines): wrong logins lock the host out
+with a doubling delay (:class:`~nbs_edge.sims.kortex_guard.LoginLimiter`); a TCP connection without a
+session for ``sessionless_timeout_s`` (10 s) is closed, and so is one announcing a record over the
+length cap; at most ``max_in_flight`` requests per connection are answered at once and no more is
+read while the peer leaves replies unread (back-pressure), a peer with more than
+``max_write_buffer`` bytes of unread replies is dropped; at most ``max_udp_peers`` UDP peers are
+kept, evicting idle ones but never a live cyclic session; the request history kept for tests is bounded.
 """
 
 from __future__ import annotations
@@ -39,6 +48,7 @@ from nbs_edge.drivers.kinova.codec import (
     FrameHeader,
     FrameType,
     KortexFrame,
+    KortexFrameTooLong,
     KortexProtocolError,
     SubError,
     TcpDeframer,
@@ -48,6 +58,7 @@ from nbs_edge.drivers.kinova.codec import (
     tcp_record,
 )
 from nbs_edge.drivers.kinova.proto import pb
+from nbs_edge.sims.kortex_guard import LoginLimiter, UdpPeers
 from nbs_edge.sims.kortex_twin_arm import (
     HOME_DEG,
     RETRACT_DEG,
@@ -97,16 +108,20 @@ class _Session:
 
 class _Connection:
     def __init__(self, server: KortexTwinServer, writer: asyncio.StreamWriter | None,
-                 udp: tuple[asyncio.DatagramTransport, Any] | None = None) -> None:
+                 udp: tuple[asyncio.DatagramTransport, Any] | None = None, host: str = "") -> None:
         self.server = server
         self.writer = writer
         self.udp = udp
+        self.host = host  # the peer's address, for login rate limiting
         self.session: _Session | None = None
         self.last_rx = time.monotonic()
+        self.sessionless_since: float | None = time.monotonic()
         self.silence_stopped = False
         self.subscriptions: dict[int, int] = {}  # handle -> topic UID
         self.held: list[bytes] = []
         self.closed = False
+        self.logging_in = False  # a UDP CreateSession is being answered
+        self.slots = asyncio.Semaphore(server.max_in_flight)  # requests being answered at once (TCP)
 
     def send(self, frame: KortexFrame) -> None:
         if self.closed:
@@ -115,6 +130,11 @@ class _Connection:
         if self.udp is not None:
             self.udp[0].sendto(data, self.udp[1])
         elif self.writer is not None and not self.writer.is_closing():
+            if self.writer.transport.get_write_buffer_size() > self.server.max_write_buffer:
+                log.warning("kortex twin: peer %s does not read its replies (%d B queued): closing it", self.host,
+                            self.writer.transport.get_write_buffer_size())
+                self.drop()
+                return
             self.writer.write(tcp_record(data))
 
     def drop(self) -> None:
@@ -123,25 +143,50 @@ class _Connection:
             self.writer.transport.abort()
 
 
+class _History(list):
+    """A list that keeps only its newest ``cap`` items (the oldest half goes when it is full)."""
+
+    def __init__(self, cap: int) -> None:
+        super().__init__()
+        self.cap = cap
+
+    def append(self, item: Any) -> None:
+        if len(self) >= self.cap:
+            del self[: max(1, self.cap // 2)]
+        super().append(item)
+
+
 class KortexTwinServer:
     """The twin. ``await start()`` binds TCP ``port`` (0 = ephemeral) and UDP ``udp_port`` (default port+1)."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0, udp_port: int | None = None, *,
                  username: str | None = None, password: str | None = None, arm: TwinArm | None = None,
-                 faults: TwinFaults | None = None, max_frame: int = DEFAULT_MAX_FRAME) -> None:
+                 faults: TwinFaults | None = None, max_frame: int = DEFAULT_MAX_FRAME,
+                 login_limiter: LoginLimiter | None = None, sessionless_timeout_s: float = 10.0,
+                 max_in_flight: int = 64, max_write_buffer: int = 1 << 20, max_udp_peers: int = 64,
+                 udp_idle_evict_s: float = 2.0, received_history: int = 4096, insecure: bool = False) -> None:
+        """``insecure``: accept any non-empty user and password (also when credentials are configured)."""
         self.host = host
         self.port = port
         self.udp_port = udp_port
         self._username = username if username is not None else os.environ.get(USERNAME_ENV)
         self._password = password if password is not None else os.environ.get(PASSWORD_ENV)
+        if insecure:
+            self._username = self._password = None
         self.arm = arm or TwinArm()
         self.faults = faults or TwinFaults()
         self.max_frame = max_frame
-        self.received: list[tuple[float, str]] = []  # (time, function name) of every request, for tests
+        # (time, function name) of the latest requests, for tests (bounded: a flood must not grow it)
+        self.received = _History(received_history)
+        self.logins = login_limiter or LoginLimiter()
+        self.sessionless_timeout_s = sessionless_timeout_s
+        self.max_in_flight = max_in_flight
+        self.max_write_buffer = max_write_buffer
         self.udp_create_sessions = 0  # CreateSession datagrams received (for tests)
         self._server: asyncio.AbstractServer | None = None
         self._udp: asyncio.DatagramTransport | None = None
-        self._udp_conns: dict[Any, _Connection] = {}
+        self._udp_conns: UdpPeers[_Connection] = UdpPeers(
+            max_udp_peers, udp_idle_evict_s, lambda c: c.session is not None or c.logging_in, lambda c: c.last_rx)
         self._conns: set[_Connection] = set()
         self._tasks: set[asyncio.Task] = set()
         self._next_session = 0
@@ -201,7 +246,8 @@ class KortexTwinServer:
     # ------------------------------------------------------------------ transport
 
     async def _serve_tcp(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        conn = _Connection(self, writer)
+        peer = writer.get_extra_info("peername")
+        conn = _Connection(self, writer, host=str(peer[0]) if peer else "")
         self._conns.add(conn)
         deframer = TcpDeframer(self.max_frame)
         try:
@@ -211,10 +257,18 @@ class KortexTwinServer:
                     deframer.eof()
                     break
                 for item in deframer.feed(data):
+                    if isinstance(item, KortexFrameTooLong):
+                        log.warning("kortex twin: %s: closing the connection", item)
+                        conn.drop()
+                        break
                     if isinstance(item, KortexProtocolError):
                         log.warning("kortex twin: %s", item)
                         continue
+                    await conn.slots.acquire()  # at most max_in_flight requests answered at once
+                    if conn.closed:
+                        break
                     self._handle_bytes(conn, item)
+                await writer.drain()  # back-pressure: read no more while the peer leaves our replies unread
         except (KortexProtocolError, ConnectionError) as exc:
             log.info("kortex twin: connection ended: %s", exc)
         finally:
@@ -225,8 +279,14 @@ class KortexTwinServer:
                 writer.close()
 
     def _handle_bytes(self, conn: _Connection, data: bytes) -> None:
+        """Answer one frame (holding one of the connection's slots, released when answered)."""
         conn.last_rx = time.monotonic()
         conn.silence_stopped = False
+        if not self._answer_frame(conn, data):
+            conn.slots.release()
+
+    def _answer_frame(self, conn: _Connection, data: bytes) -> bool:
+        """True when a dispatch task was started (it releases the slot)."""
         try:
             frame = decode_frame(data)
         except KortexProtocolError as exc:
@@ -235,13 +295,20 @@ class KortexTwinServer:
                                 session_id=conn.session.session_id if conn.session else 0,
                                 service_id=h.service_id if h else 0, function_id=h.function_id if h else 0)
             self._send_error(conn, reply, ErrorCode.PROTOCOL_SERVER, exc.sub_error, str(exc))
-            return
+            return False
         if frame.header.frame_type != FrameType.REQUEST:
             reply = FrameHeader.for_uid(FrameType.RESPONSE, frame.header.uid, message_id=frame.header.message_id)
             self._send_error(conn, reply, ErrorCode.PROTOCOL_SERVER, SubError.UNSUPPORTED_FRAME_TYPE,
                              f"frame type {frame.header.frame_type} not accepted")
-            return
-        self._spawn(self._dispatch(conn, frame))
+            return False
+        self._spawn(self._dispatch_in_slot(conn, frame))
+        return True
+
+    async def _dispatch_in_slot(self, conn: _Connection, frame: KortexFrame) -> None:
+        try:
+            await self._dispatch(conn, frame)
+        finally:
+            conn.slots.release()
 
     def _send_error(self, conn: _Connection, header: FrameHeader, code: int, sub: int, text: str) -> None:
         err = pb.Error(error_code=code, error_sub_code=sub, error_sub_string=text[:200])
@@ -297,10 +364,17 @@ class KortexTwinServer:
     # ------------------------------------------------------------------ sessions and watchdog
 
     async def _on_CreateSession(self, conn: _Connection, req: pb.CreateSessionInfo, _h) -> None:
+        if not self.logins.allow(conn.host):
+            raise TwinReply(ErrorCode.PROTOCOL_SERVER, SubError.INVALID_PASSWORD,
+                            f"too many failed logins; retry in {self.logins.locked_for(conn.host):.1f} s")
         if not req.username or not req.password:
+            self.logins.failed(conn.host)
             raise TwinReply(ErrorCode.PROTOCOL_SERVER, SubError.INVALID_PASSWORD, "empty user or password")
         if self._username is not None and (req.username != self._username or req.password != self._password):
+            self.logins.failed(conn.host)
+            log.warning("kortex twin: failed login from %s", conn.host or "?")
             raise TwinReply(ErrorCode.PROTOCOL_SERVER, SubError.INVALID_PASSWORD, "invalid user or password")
+        self.logins.succeeded(conn.host)
         self._next_session = self._next_session % 0xFFFF + 1
         conn.session = _Session(self._next_session, (req.connection_inactivity_timeout or 2000) / 1000.0,
                                 (req.session_inactivity_timeout or 60000) / 1000.0)
@@ -325,7 +399,16 @@ class KortexTwinServer:
         while True:
             await asyncio.sleep(0.02)
             now = time.monotonic()
-            for conn in list(self._conns) + list(self._udp_conns.values()):
+            for conn in list(self._conns):
+                if conn.session is not None:
+                    conn.sessionless_since = None
+                elif conn.sessionless_since is None:
+                    conn.sessionless_since = now
+                elif now - conn.sessionless_since > self.sessionless_timeout_s:
+                    log.info("kortex twin: closing a connection from %s without a session for %.1f s",
+                             conn.host or "?", now - conn.sessionless_since)
+                    conn.drop()
+            for conn in list(self._conns) + self._udp_conns.values():
                 s = conn.session
                 if s is None:
                     continue
@@ -339,7 +422,7 @@ class KortexTwinServer:
                     conn.session = None
             lifetime = self.faults.udp_session_lifetime_s
             if lifetime is not None:
-                for conn in list(self._udp_conns.values()):
+                for conn in self._udp_conns.values():
                     if conn.session is not None and now - conn.session.opened > lifetime:
                         log.info("kortex twin: injected expiry of UDP session %d", conn.session.session_id)
                         conn.session = None
@@ -600,11 +683,9 @@ class KortexTwinServer:
 
     def _handle_datagram(self, data: bytes, addr: Any) -> None:
         assert self._udp is not None
-        conn = self._udp_conns.get(addr)
-        if conn is None:
-            if len(self._udp_conns) > 64:
-                self._udp_conns.clear()
-            conn = self._udp_conns[addr] = _Connection(self, None, (self._udp, addr))
+        conn = self._udp_conns.admit(addr, lambda: _Connection(self, None, (self._udp, addr), str(addr[0])))
+        if conn is None:  # every slot holds a live cyclic session: the newcomer is ignored
+            return
         conn.last_rx = time.monotonic()
         try:
             frame = decode_frame(data)
@@ -622,7 +703,8 @@ class KortexTwinServer:
                 return
             try:
                 req = parse_message(pb.CreateSessionInfo, frame.payload, h)
-                asyncio.ensure_future(self._udp_session(conn, req, reply))
+                conn.logging_in = True  # not evictable while its session is being opened
+                self._spawn(self._udp_session(conn, req, reply))
             except KortexProtocolError as exc:
                 self._send_error(conn, reply, ErrorCode.PROTOCOL_SERVER, exc.sub_error, str(exc))
             return
@@ -639,11 +721,14 @@ class KortexTwinServer:
                              "UDP carries BaseCyclic only")
 
     async def _udp_session(self, conn: _Connection, req: pb.CreateSessionInfo, reply: FrameHeader) -> None:
+        conn.logging_in = True
         try:
             await self._on_CreateSession(conn, req, reply)
         except TwinReply as exc:
             self._send_error(conn, reply, exc.code, exc.sub, exc.text)
             return
+        finally:
+            conn.logging_in = False
         conn.send(KortexFrame(FrameHeader(**{**reply.__dict__, "session_id": conn.session.session_id})))
 
 

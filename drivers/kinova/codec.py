@@ -143,6 +143,10 @@ class KortexProtocolError(ProtocolError):
         self.header = header
 
 
+class KortexFrameTooLong(KortexProtocolError):
+    """A TCP record whose length field exceeds the reader's cap (the record is skipped)."""
+
+
 def _check_field(name: str, value: int, bits: int) -> int:
     value = int(value)
     if not 0 <= value < (1 << bits):
@@ -307,7 +311,7 @@ class TcpDeframer:
                 break
             (length,) = struct.unpack_from(">I", self._buf, len(MAGIC))
             if length > self.max_frame:
-                out.append(KortexProtocolError(
+                out.append(KortexFrameTooLong(
                     f"Kortex record of {length} B exceeds the {self.max_frame} B cap; record skipped"))
                 del self._buf[:PREFIX_LEN]
                 drop = min(length, len(self._buf))

@@ -14,24 +14,32 @@ def kortex_server(
     host: str = typer.Option("127.0.0.1", "--host", help="bind address (loopback unless you mean otherwise)"),
     username_env: str = typer.Option("NBS_KORTEX_TWIN_USERNAME", help="environment variable with the twin's user"),
     password_env: str = typer.Option("NBS_KORTEX_TWIN_PASSWORD", help="environment variable with its password"),
+    insecure: bool = typer.Option(False, "--insecure",
+                                  help="serve without credentials: accept any non-empty user and password"),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="log every session event"),
 ) -> None:
-    """Serve the Kortex twin. Credentials come from the named environment variables; when unset the
-    twin accepts any non-empty user and password (it warns)."""
+    """Serve the Kortex twin. Credentials come from the named environment variables; without them the
+    twin refuses to start unless --insecure is given (then it accepts any non-empty user and password)."""
     import os
 
     from nbs_edge import registry
 
+    user, password = os.environ.get(username_env) or None, os.environ.get(password_env) or None
+    if (user is None or password is None) and not insecure:
+        typer.echo(f"error: the twin needs credentials: set ${username_env} and ${password_env}, "
+                   "or pass --insecure to accept any", err=True)
+        raise typer.Exit(2)
     KortexTwinServer = registry.sim_tool("kortex_server").KortexTwinServer  # noqa: N806
 
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(asctime)s %(message)s")
 
     async def serve() -> None:
-        server = KortexTwinServer(host, port, username=os.environ.get(username_env),
-                                  password=os.environ.get(password_env))
+        secure = user is not None and password is not None  # --insecure only allows running without
+        server = KortexTwinServer(host, port, username=user, password=password, insecure=not secure)
         await server.start()
-        typer.echo(f"kortex twin on {server.host}:{server.port} (TCP) and {server.udp_port} (UDP); Ctrl-C stops it",
-                   err=True)
+        mode = "credentials required" if secure else "any credentials (--insecure)"
+        typer.echo(f"kortex twin on {server.host}:{server.port} (TCP) and {server.udp_port} (UDP), {mode}; "
+                   "Ctrl-C stops it", err=True)
         try:
             await asyncio.Event().wait()
         finally:
