@@ -330,7 +330,10 @@ class PriorsConfig(Section):
 
 
 class FisherConfig(Section):
-    strategy: Literal["random", "farthest", "fisher-rgb", "fisher-depth", "fisher-combined"] = "fisher-depth"
+    strategy: Literal["random", "farthest", "fisher-rgb", "fisher-depth", "fisher-combined",
+                      "fisher-combined-hessian"] = Field(
+        "fisher-depth", description="fisher-combined: alpha I_C + beta I_D (gains after the ratio, the paper's); "
+        "fisher-combined-hessian: one ratio of alpha H_C + beta H_D")
     rgb_weight: float | None = Field(None, ge=0, description="override the strategy preset's colour weight")
     depth_weight: float | None = Field(None, ge=0, description="override the strategy preset's depth weight")
     lambda_: float = Field(1e-6, gt=0, alias="lambda", description="prior added to H_train")
@@ -340,6 +343,8 @@ class FisherConfig(Section):
     batch_k: int = Field(1, gt=0, description="views chosen per selection (greedy)")
     method: Literal["auto", "exact", "gram", "hutchinson"] = Field(
         "auto", description="Hessian method: auto = kernel Gram mode if built, Hutchinson on GPU, else exact torch")
+    sh_coefficients: bool = Field(True, description="colour Hessian w.r.t. the SH coefficients of every active "
+                                  "band (False: the view-evaluated RGB only, as before)")
 
     model_config = ConfigDict(extra="forbid", validate_assignment=True, populate_by_name=True)
 

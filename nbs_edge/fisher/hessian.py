@@ -28,6 +28,7 @@ from nbs_edge.errors import DataError, NbsEdgeError
 from nbs_edge.fisher.gram import VARIANTS, GramStats, gram_torch
 from nbs_edge.fisher.jacobian import analytic_projection_jacobian, projection_jacobian_cm
 from nbs_edge.fisher.params import GEOMETRY_WIDTH, GaussianParams, layout
+from nbs_edge.fisher.sh_hessian import expand_sh
 from nbs_edge.splat.binning import bin_gaussians
 from nbs_edge.splat.project import Projection, project_gaussians
 from nbs_edge.splat.types import RasterCamera
@@ -64,6 +65,9 @@ def compute_hessian(params: GaussianParams, camera: RasterCamera, method: str = 
                     variant: str = "per_channel", background: Tensor | None = None, probes: int = 8,
                     backend: str = "auto", generator: torch.Generator | None = None) -> ViewHessian:
     """Dispatch to one method (see module docstring). ``backend`` is used by ``hutchinson`` only."""
+    if params.sh_jac is not None:  # colour columns -> SH coefficient columns (fisher.sh_hessian)
+        return expand_sh(compute_hessian(params.without_sh(), camera, method, variant, background, probes, backend,
+                                         generator), params.sh_jac, GEOMETRY_WIDTH)
     if variant not in VARIANTS:
         raise DataError(f"compute_hessian: variant must be one of {VARIANTS}, got {variant!r}")
     if method == "exact":

@@ -1,12 +1,25 @@
-"""FisherRF scores: score(c) = sum H_cand / (H_train + lambda), colour/depth weights, H_train accumulator.
+"""FisherRF scores: information gain of a candidate against the training Hessian, H_train accumulator.
 
-    H = rgb_weight * H_rgb + depth_weight * H_depth              (both for the candidate and H_train)
-    per_parameter:  score = sum_{i, theta} H_cand[i, theta] / (H_train[i, theta] + lambda)
-    per_gaussian:   score = sum_i (sum_theta H_cand[i, theta]) / (sum_theta H_train[i, theta] + lambda)
+Two ways to weigh colour against depth (``ScoreWeights.combine``):
+
+    gain    (the paper's I = alpha I_C + beta I_D, ``fisher-combined``): one ratio per output, then weighted
+            score = alpha * R(H_cand_rgb, H_train_rgb) + beta * R(H_cand_depth, H_train_depth)
+    hessian (``fisher-combined-hessian``): mix the Hessians first, one ratio
+            score = R(alpha H_cand_rgb + beta H_cand_depth, alpha H_train_rgb + beta H_train_depth)
+
+    per_parameter:  R(Hc, Ht) = sum_{i, theta} Hc[i, theta] / (Ht[i, theta] + lambda)
+    per_gaussian:   R(Hc, Ht) = sum_i (sum_theta Hc[i, theta]) / (sum_theta Ht[i, theta] + lambda)
+
+With one weight zero (``rgb``, ``depth``) both are the same. With lambda -> 0 the hessian mix's
+colour ratio no longer depends on alpha, so it leans to RGB; the gain mix keeps alpha's meaning.
+
+``score_parts`` also returns the part of the score contributed by Gaussians no training view has
+seen (their H_train row is 0, so they add H_cand / lambda): a candidate whose score is mostly that
+(``unseen_share > DOMINATED_SHARE``) is dominated by the prior, not by what the views measured.
 
 Defined results: zero training views -> H_train = 0, score = sum H_cand / lambda (ranking still
-valid); a candidate that sees nothing -> H_cand = 0 -> score 0; NaN or inf in a Hessian ->
-``DataError`` naming which (the selector records that candidate as unscored and goes on).
+valid; every Gaussian unseen); a candidate that sees nothing -> H_cand = 0 -> score 0; NaN or inf
+in a Hessian -> ``DataError`` naming which (the selector records that candidate as unscored and goes on).
 """
 
 from __future__ import annotations
@@ -20,8 +33,12 @@ from nbs_edge.config import FisherConfig
 from nbs_edge.errors import DataError
 from nbs_edge.fisher.hessian import ViewHessian
 
-PRESETS: dict[str, tuple[float, float]] = {"rgb": (1.0, 0.0), "depth": (0.0, 1.0), "combined": (0.1, 1.0)}
+PRESETS: dict[str, tuple[float, float, str]] = {"rgb": (1.0, 0.0, "gain"), "depth": (0.0, 1.0, "gain"),
+                                                "combined": (0.1, 1.0, "gain"),
+                                                "combined-hessian": (0.1, 1.0, "hessian")}
 REDUCTIONS = ("per_parameter", "per_gaussian")
+COMBINES = ("gain", "hessian")
+DOMINATED_SHARE = 0.5  # a score more than half from unseen Gaussians is reported as dominated by 1/lambda
 MASK_THRESHOLD = 0.5  # object-mask probability at or below which a Gaussian's H_cand is zeroed
 
 
@@ -29,6 +46,11 @@ MASK_THRESHOLD = 0.5  # object-mask probability at or below which a Gaussian's H
 class ScoreWeights:
     rgb: float
     depth: float
+    combine: str = "gain"  # COMBINES: gains combined after the ratio (paper) or Hessians before it
+
+    def __post_init__(self) -> None:
+        if self.combine not in COMBINES:
+            raise DataError(f"fisher: combine must be one of {COMBINES}, got {self.combine!r}")
 
     @classmethod
     def preset(cls, name: str) -> ScoreWeights:
@@ -42,7 +64,7 @@ class ScoreWeights:
         name = cfg.strategy.removeprefix("fisher-")
         base = cls.preset(name) if name in PRESETS else cls(*PRESETS["depth"])
         return cls(base.rgb if cfg.rgb_weight is None else cfg.rgb_weight,
-                   base.depth if cfg.depth_weight is None else cfg.depth_weight)
+                   base.depth if cfg.depth_weight is None else cfg.depth_weight, base.combine)
 
 
 def combine(h: ViewHessian | HTrain, weights: ScoreWeights) -> Tensor:
@@ -66,8 +88,7 @@ def apply_mask(H_cand: Tensor, object_prob: Tensor | None) -> Tensor:
     return torch.where((object_prob > MASK_THRESHOLD)[:, None], H_cand, torch.zeros_like(H_cand))
 
 
-def score_matrices(H_cand: Tensor, H_train: Tensor, lam: float, reduction: str = "per_parameter") -> float:
-    """sum H_cand / (H_train + lambda) for combined [N, P] matrices (see module docstring)."""
+def _check_pair(H_cand: Tensor, H_train: Tensor, lam: float, reduction: str) -> None:
     if reduction not in REDUCTIONS:
         raise DataError(f"fisher score: reduction must be one of {REDUCTIONS}, got {reduction!r}")
     if H_cand.shape != H_train.shape:
@@ -77,17 +98,61 @@ def score_matrices(H_cand: Tensor, H_train: Tensor, lam: float, reduction: str =
         raise DataError(f"fisher score: lambda must be > 0, got {lam}")
     _check_finite("H_cand", H_cand)
     _check_finite("H_train", H_train)
+
+
+def ratio_rows(H_cand: Tensor, H_train: Tensor, lam: float, reduction: str = "per_parameter") -> Tensor:
+    """Each Gaussian's term [N] (float64) of R(H_cand, H_train) (module docstring)."""
+    _check_pair(H_cand, H_train, lam, reduction)
     Hc, Ht = H_cand.double(), H_train.double()
     if reduction == "per_gaussian":
-        Hc, Ht = Hc.sum(dim=1), Ht.sum(dim=1)
-    return float((Hc / (Ht + lam)).sum())
+        return Hc.sum(dim=1) / (Ht.sum(dim=1) + lam)
+    return (Hc / (Ht + lam)).sum(dim=1)
+
+
+def score_matrices(H_cand: Tensor, H_train: Tensor, lam: float, reduction: str = "per_parameter") -> float:
+    """R(H_cand, H_train) = sum H_cand / (H_train + lambda) for [N, P] matrices (see module docstring)."""
+    return float(ratio_rows(H_cand, H_train, lam, reduction).sum())
+
+
+@dataclass(frozen=True)
+class ScoreParts:
+    """A candidate's score and the part of it from Gaussians no training view has seen."""
+
+    total: float
+    unseen: float
+
+    @property
+    def unseen_share(self) -> float:
+        return self.unseen / self.total if self.total > 0 else 0.0
+
+    @property
+    def dominated(self) -> bool:
+        """Mostly the 1/lambda term of unseen Gaussians (``DOMINATED_SHARE``)."""
+        return self.unseen_share > DOMINATED_SHARE
+
+
+def score_parts(h_cand: ViewHessian, h_train: HTrain, weights: ScoreWeights, lam: float = 1e-6,
+                reduction: str = "per_parameter", object_prob: Tensor | None = None) -> ScoreParts:
+    """Score (module docstring) with the unseen Gaussians' part; ``object_prob`` [N] masks H_cand (touch)."""
+    outputs = [(w, getattr(h_cand, o), getattr(h_train, o)) for o, w in (("rgb", weights.rgb),
+                                                                        ("depth", weights.depth)) if w]
+    if not outputs:
+        raise DataError("fisher score: both weights are 0")
+    seen = torch.zeros(h_train.num_gaussians, dtype=torch.bool)
+    for _w, _hc, ht in outputs:
+        seen |= (ht != 0).any(dim=1)
+    if weights.combine == "hessian":
+        rows = ratio_rows(apply_mask(combine(h_cand, weights), object_prob), combine(h_train, weights), lam,
+                          reduction)
+    else:
+        rows = sum(w * ratio_rows(apply_mask(hc, object_prob), ht, lam, reduction) for w, hc, ht in outputs)
+    return ScoreParts(float(rows.sum()), float(rows[~seen].sum()))
 
 
 def score(h_cand: ViewHessian, h_train: HTrain, weights: ScoreWeights, lam: float = 1e-6,
           reduction: str = "per_parameter", object_prob: Tensor | None = None) -> float:
     """FisherRF score of one candidate view against the accumulated training Hessian."""
-    H_c = apply_mask(combine(h_cand, weights), object_prob)
-    return score_matrices(H_c, combine(h_train, weights), lam, reduction)
+    return score_parts(h_cand, h_train, weights, lam, reduction, object_prob).total
 
 
 class HTrain:

@@ -3,12 +3,17 @@
 ``strategy.select(candidates, context, budget_s=None, k=1) -> Selection``; candidates are
 ``RasterCamera``s (the planner keeps the matching poses, same order). Strategies: ``random``,
 ``farthest`` (max distance from the camera centre to the nearest view already taken; with no taken
-view the first candidate), ``fisher-rgb``, ``fisher-depth``, ``fisher-combined``.
+view the first candidate), ``fisher-rgb``, ``fisher-depth``, ``fisher-combined`` (the paper's
+alpha I_C + beta I_D) and ``fisher-combined-hessian`` (one ratio of the mixed Hessians; scoring.py).
 
 Anytime (fisher): candidates are scored in order; before each one the elapsed time is checked and
 scoring stops once it reaches ``budget_s``, so the budget is overrun by at most one candidate's
 cost. At least one candidate is always scored. Unscored candidates have score NaN.
 Greedy batch: pick the best, add its Hessian to a copy of H_train, rescore the scored ones, repeat.
+
+Every scored candidate's ``unseen_share`` (the part of its score from Gaussians that no training view
+has seen, i.e. the 1/lambda term) is in the Selection; ``lambda_dominated`` lists those above
+``scoring.DOMINATED_SHARE``.
 
 Defined results: no candidates -> ``Selection(best=None, chosen=[], n_scored=0)``; a candidate whose
 Hessian fails (NaN, bad shape) is recorded in ``errors`` and skipped; if none could be scored,
@@ -29,11 +34,11 @@ from torch import Tensor
 from nbs_edge.config import FisherConfig
 from nbs_edge.errors import DataError
 from nbs_edge.fisher.hessian import ViewHessian, compute_hessian, gram_available
-from nbs_edge.fisher.params import GEOMETRY_WIDTH, GaussianParams
-from nbs_edge.fisher.scoring import HTrain, ScoreWeights, score
+from nbs_edge.fisher.params import GaussianParams
+from nbs_edge.fisher.scoring import DOMINATED_SHARE, HTrain, ScoreWeights, score, score_parts
 from nbs_edge.splat.types import RasterCamera
 
-STRATEGIES = ("random", "farthest", "fisher-rgb", "fisher-depth", "fisher-combined")
+STRATEGIES = ("random", "farthest", "fisher-rgb", "fisher-depth", "fisher-combined", "fisher-combined-hessian")
 ParamsSource = GaussianParams | Callable[[RasterCamera], GaussianParams]
 
 
@@ -49,6 +54,10 @@ class Selection:
     strategy: str
     estimate: bool = False  # scores come from a stochastic Hessian estimate
     errors: dict[int, str] = field(default_factory=dict)
+    unseen_share: list[float] = field(default_factory=list)  # per candidate (fisher), NaN where not scored
+    lambda_dominated: list[int] = field(default_factory=list)  # candidates scored mostly by unseen Gaussians
+    hessians: dict[int, ViewHessian] | None = None  # the candidates' Hessians (FisherStrategy.keep_hessians)
+    h_train: HTrain | None = None  # the H_train they were scored against (keep_hessians)
 
     def ranked(self) -> list[int]:
         """Scored candidates by descending score: the order the executor walks down."""
@@ -127,9 +136,11 @@ class FisherStrategy:
 
     def __init__(self, weights: ScoreWeights, lam: float = 1e-6, reduction: str = "per_parameter",
                  variant: str = "per_channel", method: str = "auto", probes: int = 8, name: str = "fisher",
-                 seed: int | None = None):
+                 seed: int | None = None, sh_coefficients: bool = True):
         self.weights, self.lam, self.reduction, self.variant = weights, lam, reduction, variant
         self.method, self.probes, self.name = method, probes, name
+        self.sh_coefficients = sh_coefficients  # False: colour columns are the view colour (pre-SH scores)
+        self.keep_hessians = False  # True: the Selection carries the candidates' Hessians (benchmarks)
         self.generator = torch.Generator().manual_seed(seed if seed is not None else 0)
 
     def resolve_method(self, params: GaussianParams) -> str:
@@ -141,6 +152,8 @@ class FisherStrategy:
 
     def hessian(self, params: GaussianParams, camera: RasterCamera, background: Tensor | None = None
                 ) -> ViewHessian:
+        if not self.sh_coefficients and params.sh_jac is not None:
+            params = params.without_sh()
         return compute_hessian(params, camera, self.resolve_method(params), self.variant, background,
                                probes=self.probes, generator=self.generator)
 
@@ -152,6 +165,7 @@ class FisherStrategy:
         if context is None or context.params is None:
             raise DataError(f"{self.name}: selection needs the current model (context.params)")
         scores = [math.nan] * len(candidates)
+        unseen = [math.nan] * len(candidates)
         errors: dict[int, str] = {}
         hessians: dict[int, ViewHessian] = {}
         h_train = context.h_train
@@ -160,19 +174,23 @@ class FisherStrategy:
             if (hessians or errors) and budget_s is not None and time.perf_counter() - t0 >= budget_s:
                 break
             params = context.params(cam) if callable(context.params) else context.params
-            if h_train is None:  # zero training views: H_train = 0
-                h_train = HTrain(params.num_gaussians, GEOMETRY_WIDTH + params.channels)
             try:
                 h = self.hessian(params, cam, context.background)
-                scores[i] = score(h, h_train, self.weights, self.lam, self.reduction, context.object_prob)
+                if h_train is None:  # zero training views: H_train = 0
+                    h_train = HTrain(h.num_gaussians, int(h.rgb.shape[1]))
+                parts = score_parts(h, h_train, self.weights, self.lam, self.reduction, context.object_prob)
+                scores[i], unseen[i] = parts.total, parts.unseen_share
             except DataError as exc:
                 errors[i] = str(exc)
                 continue
             hessians[i] = h
             estimate = estimate or h.estimate
         chosen = self._greedy(hessians, scores, h_train, context.object_prob, k) if hessians else []
+        dominated = [i for i in hessians if unseen[i] > DOMINATED_SHARE]
+        keep = self.keep_hessians
         return Selection(chosen[0] if chosen else None, chosen, scores, len(hessians), time.perf_counter() - t0,
-                         self.name, estimate, errors)
+                         self.name, estimate, errors, unseen, dominated, hessians if keep else None,
+                         h_train if keep else None)
 
     def _greedy(self, hessians: dict[int, ViewHessian], scores: list[float], h_train: HTrain,
                 object_prob: Tensor | None, k: int) -> list[int]:
@@ -199,4 +217,4 @@ def make_strategy(cfg: FisherConfig, seed: int | None = None) -> RandomStrategy 
     if cfg.strategy not in STRATEGIES:
         raise DataError(f"fisher: strategy must be one of {STRATEGIES}, got {cfg.strategy!r}")
     return FisherStrategy(ScoreWeights.from_config(cfg), cfg.lambda_, cfg.reduction, cfg.variant, cfg.method,
-                          cfg.hutchinson_probes, name=cfg.strategy, seed=seed)
+                          cfg.hutchinson_probes, name=cfg.strategy, seed=seed, sh_coefficients=cfg.sh_coefficients)

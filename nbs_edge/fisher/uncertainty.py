@@ -4,6 +4,9 @@
     u_i = P / (sum_theta H_train[i, theta] + lambda)       (per_gaussian)
     map_p = sum_i w_ip u_i                                 (alpha-composited, background 0)
 
+H_train is the weighted mix of colour and depth (``combine == "hessian"``), or each output's u is
+weighted after the ratio (``"gain"``, the paper's combined score).
+
 Unseen Gaussians have u ~ P / lambda, so maps span many decades: ``save_uncertainty_png`` plots
 log10.
 """
@@ -26,10 +29,14 @@ def gaussian_uncertainty(h_train: HTrain, weights: ScoreWeights, lam: float = 1e
     """u [N] from the accumulated training Hessian (see module docstring)."""
     if reduction not in REDUCTIONS:
         raise DataError(f"uncertainty: reduction must be one of {REDUCTIONS}, got {reduction!r}")
-    H = combine(h_train, weights)
-    if reduction == "per_gaussian":
-        return H.shape[1] / (H.sum(dim=1) + lam)
-    return (1.0 / (H + lam)).sum(dim=1)
+    def u(H: Tensor) -> Tensor:
+        if reduction == "per_gaussian":
+            return H.shape[1] / (H.sum(dim=1) + lam)
+        return (1.0 / (H + lam)).sum(dim=1)
+
+    if weights.combine == "hessian":
+        return u(combine(h_train, weights))
+    return sum(w * u(H) for w, H in ((weights.rgb, h_train.rgb), (weights.depth, h_train.depth)) if w)
 
 
 def uncertainty_map(params: GaussianParams, h_train: HTrain, camera: RasterCamera, weights: ScoreWeights,

@@ -1,4 +1,5 @@
-"""score(c) = sum H_cand / (H_train + lambda): weights, reductions, mask, H_train accumulation, bad input."""
+"""score(c) = sum H_cand / (H_train + lambda): gain and hessian mixes, reductions, unseen share, mask, H_train
+accumulation, bad input."""
 
 from __future__ import annotations
 
@@ -21,22 +22,82 @@ def _h(seed: int, scale: float = 1.0) -> ViewHessian:
                        scale * torch.rand(N, P, generator=g, dtype=torch.float64), "test")
 
 
-def test_score_formula_per_parameter_and_per_gaussian():
+def test_score_formula_combined_hessian_per_parameter_and_per_gaussian():
     hc, ht = _h(0), _h(1)
     train = HTrain(N, P)
     train.add(ht)
-    w = ScoreWeights(0.3, 2.0)
+    w = ScoreWeights(0.3, 2.0, "hessian")
     Hc, Ht = 0.3 * hc.rgb + 2.0 * hc.depth, 0.3 * ht.rgb + 2.0 * ht.depth
     assert score(hc, train, w, lam=0.1) == pytest.approx(float((Hc / (Ht + 0.1)).sum()), rel=1e-12)
     expected = float((Hc.sum(1) / (Ht.sum(1) + 0.1)).sum())
     assert score(hc, train, w, lam=0.1, reduction="per_gaussian") == pytest.approx(expected, rel=1e-12)
 
 
+def test_score_formula_combined_gain_is_the_papers_sum_of_gains():
+    """I = alpha I_C + beta I_D, each gain with its own ratio (per parameter and per Gaussian)."""
+    hc, ht = _h(10), _h(11)
+    train = HTrain(N, P)
+    train.add(ht)
+    w = ScoreWeights(0.3, 2.0, "gain")
+    lam = 0.1
+    expected = 0.3 * float((hc.rgb / (ht.rgb + lam)).sum()) + 2.0 * float((hc.depth / (ht.depth + lam)).sum())
+    assert score(hc, train, w, lam=lam) == pytest.approx(expected, rel=1e-12)
+    expected = (0.3 * float((hc.rgb.sum(1) / (ht.rgb.sum(1) + lam)).sum())
+                + 2.0 * float((hc.depth.sum(1) / (ht.depth.sum(1) + lam)).sum()))
+    assert score(hc, train, w, lam=lam, reduction="per_gaussian") == pytest.approx(expected, rel=1e-12)
+    assert score(hc, train, w, lam=lam) != pytest.approx(score(hc, train, ScoreWeights(0.3, 2.0, "hessian"), lam))
+
+
+def test_gain_keeps_the_colour_weight_where_the_hessian_mix_loses_it():
+    """lambda -> 0: the hessian mix's ratio of a colour-only Gaussian is the same for any alpha; the gain
+    mix scales it by alpha (FISHERRF.md)."""
+    hc, ht = _h(12), _h(13)
+    hc.depth[0], ht.depth[0] = 0.0, 0.0  # Gaussian 0 is known through colour only
+    train = HTrain(N, P)
+    train.add(ht)
+    from nbs_edge.fisher.scoring import ratio_rows
+
+    def row0(w):
+        if w.combine == "hessian":
+            return float(ratio_rows(combine(hc, w), combine(train, w), 1e-12)[0])
+        return float(w.rgb * ratio_rows(hc.rgb, train.rgb, 1e-12)[0])
+
+    assert row0(ScoreWeights(0.1, 1.0, "hessian")) == pytest.approx(row0(ScoreWeights(1.0, 1.0, "hessian")))
+    assert row0(ScoreWeights(0.1, 1.0, "gain")) == pytest.approx(0.1 * row0(ScoreWeights(1.0, 1.0, "gain")))
+
+
+def test_unseen_share_is_the_part_of_the_score_from_gaussians_without_training_information():
+    from nbs_edge.fisher.scoring import score_parts
+
+    hc, ht = _h(14), _h(15)
+    ht.rgb[[1, 3]] = 0.0
+    ht.depth[[1, 3]] = 0.0  # no training view saw Gaussians 1 and 3
+    train = HTrain(N, P)
+    train.add(ht)
+    lam = 1e-3
+    for w in (ScoreWeights.preset("depth"), ScoreWeights.preset("combined"), ScoreWeights.preset("combined-hessian")):
+        parts = score_parts(hc, train, w, lam)
+        assert parts.total == pytest.approx(score(hc, train, w, lam), rel=1e-12)
+        if w.combine == "gain":
+            rows = w.rgb * (hc.rgb / (ht.rgb + lam)).sum(1) + w.depth * (hc.depth / (ht.depth + lam)).sum(1)
+        else:
+            rows = (combine(hc, w) / (combine(ht, w) + lam)).sum(1)
+        assert parts.unseen == pytest.approx(float(rows[[1, 3]].sum()), rel=1e-12)
+        assert parts.dominated  # two unseen rows at 1/lambda outweigh three seen ones
+    assert not score_parts(hc, train, ScoreWeights.preset("depth"), 10.0).dominated  # a large prior: not
+    assert score_parts(hc, HTrain(N, P), ScoreWeights.preset("rgb"), lam).unseen_share == pytest.approx(1.0)
+
+
 def test_presets_and_config_overrides():
     assert ScoreWeights.preset("rgb") == ScoreWeights(1.0, 0.0)
     assert ScoreWeights.preset("depth") == ScoreWeights(0.0, 1.0)
-    assert ScoreWeights.preset("combined") == ScoreWeights(0.1, 1.0)
+    assert ScoreWeights.preset("combined") == ScoreWeights(0.1, 1.0, "gain")
+    assert ScoreWeights.preset("combined-hessian") == ScoreWeights(0.1, 1.0, "hessian")
     assert ScoreWeights.from_config(FisherConfig(strategy="fisher-combined")) == ScoreWeights(0.1, 1.0)
+    assert ScoreWeights.from_config(FisherConfig(strategy="fisher-combined-hessian", rgb_weight=0.5)) == \
+        ScoreWeights(0.5, 1.0, "hessian")
+    with pytest.raises(DataError, match="combine"):
+        ScoreWeights(1.0, 1.0, "sum")
     assert ScoreWeights.from_config(FisherConfig(strategy="fisher-rgb", depth_weight=0.5)) == ScoreWeights(1.0, 0.5)
     h = _h(2)
     torch.testing.assert_close(combine(h, ScoreWeights.preset("rgb")), h.rgb)
@@ -63,8 +124,8 @@ def test_object_mask_zeroes_off_object_gaussians_only_in_h_cand():
 def test_zero_training_views_and_blind_candidate_are_defined():
     hc = _h(5)
     empty = HTrain(N, P)
-    w = ScoreWeights.preset("combined")
-    assert score(hc, empty, w, lam=1e-6) == pytest.approx(float(combine(hc, w).sum()) / 1e-6, rel=1e-12)
+    for w in (ScoreWeights.preset("combined"), ScoreWeights.preset("combined-hessian")):
+        assert score(hc, empty, w, lam=1e-6) == pytest.approx(float(combine(hc, w).sum()) / 1e-6, rel=1e-12)
     blind = ViewHessian(torch.zeros(N, P, dtype=torch.float64), torch.zeros(N, P, dtype=torch.float64), "x")
     assert score(blind, empty, w) == 0.0
 

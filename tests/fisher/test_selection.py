@@ -88,7 +88,7 @@ def test_failed_candidates_are_skipped_and_reported():
 
 
 def test_empty_candidate_list_for_every_strategy():
-    for strategy in ("random", "farthest", "fisher-rgb", "fisher-depth", "fisher-combined"):
+    for strategy in ("random", "farthest", "fisher-rgb", "fisher-depth", "fisher-combined", "fisher-combined-hessian"):
         sel = make_strategy(FisherConfig(strategy=strategy), seed=0).select([], _ctx())
         assert sel.best is None and sel.n_scored == 0 and sel.scores == []
 
@@ -122,6 +122,23 @@ def test_make_strategy_uses_config():
     assert isinstance(s, FisherStrategy) and s.weights == ScoreWeights(0.1, 1.0)
     assert (s.variant, s.reduction, s.probes, s.method, s.lam, s.name) == (
         "channel_sum", "per_gaussian", 4, "hutchinson", 1e-3, "fisher-combined")
+    s = make_strategy(FisherConfig(strategy="fisher-combined-hessian", sh_coefficients=False))
+    assert s.weights == ScoreWeights(0.1, 1.0, "hessian") and not s.sh_coefficients
+
+
+def test_selection_reports_candidates_dominated_by_unseen_gaussians():
+    """Candidate 0 sees only Gaussian 3, which no training view saw: its score is the 1/lambda term."""
+    cams = orbit_cameras(2)
+    h_train = HTrain(N, P)
+    h_train.add(_hess([5, 5, 5, 0]))
+    s = _FixedHessians({id(cams[0]): _hess([0, 0, 0, 1]), id(cams[1]): _hess([4, 4, 4, 0])})
+    s.keep_hessians = True
+    sel = s.select(cams, _ctx(h_train=h_train))
+    assert sel.lambda_dominated == [0] and sel.unseen_share[0] == pytest.approx(1.0)
+    assert sel.unseen_share[1] == 0.0 and sel.best == 0  # 1 / 1e-3 beats 3 * 4 / 5
+    assert sel.hessians is not None and set(sel.hessians) == {0, 1} and sel.h_train is h_train
+    s.keep_hessians = False
+    assert s.select(cams, _ctx(h_train=h_train)).hessians is None
 
 
 def test_real_fisher_selection_on_tiny_scene(tiny):
