@@ -195,6 +195,19 @@ class HTrain:
         """Keep rows ``index`` [M] (long or bool mask), as the model's row selection does."""
         self.rgb, self.depth = self.rgb[index], self.depth[index]
 
+    def take(self, src: Tensor) -> None:
+        """New rows [M] from old rows ``src`` [M] (long; -1 -> a zero row, never seen): ``Gaussians.rows_from``."""
+        src = src.long()
+        if src.dim() != 1 or (src.numel() and int(src.max()) >= self.num_gaussians):
+            raise DataError(f"HTrain.take: src must be [M] row indices < {self.num_gaussians}")
+        if self.num_gaussians == 0:
+            self.rgb = self.rgb.new_zeros(src.shape[0], self.rgb.shape[1])
+            self.depth = self.rgb.clone()
+            return
+        keep = (src >= 0)[:, None]
+        self.rgb = torch.where(keep, self.rgb[src.clamp_min(0)], torch.zeros((), dtype=self.rgb.dtype))
+        self.depth = torch.where(keep, self.depth[src.clamp_min(0)], torch.zeros((), dtype=self.depth.dtype))
+
     def extend(self, n: int, parents: Tensor | None = None) -> None:
         """Append n rows: zeros, or copies of rows ``parents`` [n]."""
         if parents is not None:

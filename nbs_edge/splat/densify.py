@@ -12,7 +12,9 @@ gradient) and ``step_post_backward`` after the optimizer step. Between warm-up a
 - every ``reset_every`` refinements clamps opacities to ``2 * cull_alpha``.
 
 Every row operation goes through ``Gaussians.select/extend`` so Adam moments follow their Gaussian
-(new rows start at 0) and the accumulated statistics follow too.
+(new rows start at 0) and the accumulated statistics follow too. Cloned and split rows name their
+parent (``Gaussians.row_parent``); ``last_index_map`` [N] gives, after each refinement, every row's
+index before it (itself, or the row it was cloned or split from; -1 for none).
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ class DensifyStrategy:
     count: Tensor = field(default_factory=lambda: torch.zeros(0))  # [N] times visible
     refinements: int = 0
     last_report: dict = field(default_factory=dict)
+    last_index_map: Tensor = field(default_factory=lambda: torch.zeros(0, dtype=torch.int64))  # [N] (docstring)
 
     # ----------------------------------------------------------------- bookkeeping
 
@@ -100,6 +103,7 @@ class DensifyStrategy:
                generator: torch.Generator | None = None) -> dict:
         """One refinement: grow (before stop_split_step), prune, maybe reset opacities."""
         self._check(model)
+        ids_before = model.row_ids.clone()
         self.refinements += 1
         report = {"step": step, "cloned": 0, "split": 0, "pruned": 0, "reset": False}
         if step < self.cfg.stop_split_step:
@@ -109,6 +113,7 @@ class DensifyStrategy:
             self.reset_opacities(model, optimizer)
             report["reset"] = True
         self.reset_stats(model.num_gaussians)
+        self.last_index_map = model.rows_from(ids_before)
         report["gaussians"] = model.num_gaussians
         self.last_report = report
         return report
@@ -157,7 +162,7 @@ class DensifyStrategy:
     def duplicate(self, model: Gaussians, optimizer: torch.optim.Optimizer | None, mask: Tensor) -> None:
         """Append copies of the rows in ``mask`` [N] bool (moments of the copies start at 0)."""
         rows = {k: model.params[k].detach()[mask] for k in model.params}
-        model.extend(rows, optimizer)
+        model.extend(rows, optimizer, parents=model.row_ids[mask])
         self.on_extend(int(mask.sum()))
 
     def split(self, model: Gaussians, optimizer: torch.optim.Optimizer | None, mask: Tensor,
@@ -166,6 +171,7 @@ class DensifyStrategy:
 
         The kept rows come first (in order), the new ones are appended."""
         p = {k: v.detach()[mask] for k, v in model.params.items()}
+        parents = model.row_ids[mask].repeat(SPLIT_SAMPLES)  # rows below are sample-major too
         m = p["means"].shape[0]
         scales = torch.exp(p["scales"])
         R = quat_to_rotmat(p["quats"])
@@ -176,7 +182,7 @@ class DensifyStrategy:
         for k in ("quats", "opacities", "sh0", "shN", "extras"):
             rows[k] = p[k].repeat((SPLIT_SAMPLES,) + (1,) * (p[k].dim() - 1))
         self.remove(model, optimizer, mask)
-        model.extend(rows, optimizer)
+        model.extend(rows, optimizer, parents=parents)
         self.on_extend(SPLIT_SAMPLES * m)
 
     def remove(self, model: Gaussians, optimizer: torch.optim.Optimizer | None, mask: Tensor) -> None:

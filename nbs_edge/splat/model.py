@@ -11,12 +11,15 @@ Parameters (gsplat's names), all rows indexed by Gaussian:
 - ``extras``    [N, E]       extra channels (e.g. an object-mask logit) rendered as colour channels
 
 Row operations (``select``, ``extend``) keep an Adam optimizer's per-row state attached to its Gaussian:
-kept rows keep their moments, new rows start at zero.
+kept rows keep their moments, new rows start at zero. They also bump ``row_version`` and keep each
+row's identity (``row_ids``, with the parent of split/cloned rows), so state kept per row elsewhere
+(FisherRF's H_train) can follow the rows: ``rows_from(old_ids)``. Snapshots and state dicts carry both.
 """
 
 from __future__ import annotations
 
 import math
+import uuid
 from collections.abc import Callable
 
 import torch
@@ -56,6 +59,11 @@ class Gaussians:
         self.params = torch.nn.ParameterDict(
             {k: torch.nn.Parameter(params[k].detach().float().contiguous()) for k in PARAM_NAMES})
         self.validate()
+        n = self.num_gaussians
+        self.lineage = uuid.uuid4().hex  # which model the row ids belong to
+        self.row_version = 0  # bumped by every select / extend
+        self.row_ids = torch.arange(n, dtype=torch.int64)  # [N] identity of each row
+        self.row_parent = torch.full((n,), -1, dtype=torch.int64)  # [ids] the row an id was split/cloned from
 
     # ----------------------------------------------------------------- construction
 
@@ -242,10 +250,32 @@ class Gaussians:
     def select(self, index: Tensor, optimizer: torch.optim.Optimizer | None = None) -> None:
         """Keep the rows ``index`` (bool mask [N] or int indices), with their optimizer state."""
         self.update_rows(lambda _n, p: p[index], lambda _n, _k, v: v[index], optimizer)
+        self.row_ids = self.row_ids[index]
+        self.row_version += 1
 
-    def extend(self, rows: dict[str, Tensor], optimizer: torch.optim.Optimizer | None = None) -> None:
-        """Append raw parameter rows (dict over PARAM_NAMES); their optimizer moments start at 0."""
+    def rows_from(self, ids: Tensor) -> Tensor:
+        """[N] for each current row, its position in ``ids`` (the ``row_ids`` of an earlier state of this
+        model), else that of its nearest split/clone ancestor there, else -1."""
+        pos = torch.full((self.row_parent.shape[0],), -1, dtype=torch.int64)
+        pos[ids] = torch.arange(ids.shape[0], dtype=torch.int64)
+        src = pos[self.row_ids]
+        cur = self.row_ids
+        while True:
+            missing = src < 0
+            cur = torch.where(missing, self.row_parent[cur], torch.full_like(cur, -1))
+            alive = cur >= 0
+            if not bool(alive.any()):
+                return src
+            src = torch.where(alive, pos[cur.clamp_min(0)], src)
+
+    def extend(self, rows: dict[str, Tensor], optimizer: torch.optim.Optimizer | None = None,
+               parents: Tensor | None = None) -> None:
+        """Append raw parameter rows (dict over PARAM_NAMES); their optimizer moments start at 0.
+
+        ``parents`` [m]: the ``row_ids`` each new row was split or cloned from (-1: none)."""
         m = rows["means"].shape[0]
+        if parents is not None and tuple(parents.shape) != (m,):
+            raise DataError(f"Gaussians.extend: parents must be [{m}], got {tuple(parents.shape)}")
         for name in PARAM_NAMES:
             expected = (m,) + tuple(self.params[name].shape[1:])
             if tuple(rows[name].shape) != expected:
@@ -260,6 +290,11 @@ class Gaussians:
             return torch.cat([v, v.new_zeros((m,) + tuple(v.shape[1:]))], dim=0)
 
         self.update_rows(grow_param, grow_state, optimizer)
+        first = self.row_parent.shape[0]
+        self.row_ids = torch.cat([self.row_ids, torch.arange(first, first + m, dtype=torch.int64)])
+        new_parents = torch.full((m,), -1, dtype=torch.int64) if parents is None else parents.to(torch.int64)
+        self.row_parent = torch.cat([self.row_parent, new_parents])
+        self.row_version += 1
 
     def append(self, means: Tensor, scales: Tensor, quats: Tensor | None = None, opacities: Tensor | float = 0.1,
                colors: Tensor | None = None, extras: Tensor | None = None,
@@ -273,7 +308,19 @@ class Gaussians:
 
     def state_dict(self) -> dict:
         return {"version": STATE_VERSION, "sh_degree": self.sh_degree,
-                "params": {k: self.params[k].detach().clone() for k in PARAM_NAMES}}
+                "params": {k: self.params[k].detach().clone() for k in PARAM_NAMES},
+                "rows": {"lineage": self.lineage, "version": self.row_version, "ids": self.row_ids.clone(),
+                         "parent": self.row_parent.clone()}}
+
+    def _load_rows(self, rows: dict | None) -> None:
+        """Row identities from a state dict (absent in older ones: fresh identities)."""
+        if rows is None:
+            return
+        ids, parent = rows["ids"], rows["parent"]
+        if tuple(ids.shape) != (self.num_gaussians,) or int(parent.shape[0]) <= (int(ids.max()) if ids.numel() else -1):
+            raise DataError(f"Gaussians state: row ids {tuple(ids.shape)} do not match {self.num_gaussians} rows")
+        self.lineage, self.row_version = str(rows["lineage"]), int(rows["version"])
+        self.row_ids, self.row_parent = ids.clone().long(), parent.clone().long()
 
     @classmethod
     def from_state_dict(cls, state: dict) -> Gaussians:
@@ -281,7 +328,9 @@ class Gaussians:
             got = state.get("version") if isinstance(state, dict) else type(state).__name__
             raise DataError(f"Gaussians state: version {got!r} is not the supported version {STATE_VERSION}")
         try:
-            return cls(dict(state["params"]), int(state["sh_degree"]))
+            out = cls(dict(state["params"]), int(state["sh_degree"]))
+            out._load_rows(state.get("rows"))
+            return out
         except KeyError as exc:
             raise DataError(f"Gaussians state: missing entry {exc}") from None
 
@@ -290,3 +339,5 @@ class Gaussians:
         other = Gaussians.from_state_dict(state)
         self.sh_degree = other.sh_degree
         self.params = other.params
+        self.lineage, self.row_version = other.lineage, other.row_version
+        self.row_ids, self.row_parent = other.row_ids, other.row_parent
