@@ -40,7 +40,7 @@ from rich.console import Console  # noqa: E402
 from rich.progress import Progress  # noqa: E402
 
 from bench.common import RESULTS_DIR, set_threads  # noqa: E402
-from nbs_edge.config import PriorsConfig, SplatConfig, TrainConfig  # noqa: E402
+from nbs_edge.config import PriorsConfig, SimConfig, SplatConfig, TrainConfig  # noqa: E402
 from nbs_edge.geometry import PinholeCamera, inverse, look_at, transform_points  # noqa: E402
 from nbs_edge.priors import PriorPipeline, PriorView, ViewPriors, lift_views  # noqa: E402
 from nbs_edge.priors.lifting import knn_scale, random_quats  # noqa: E402
@@ -101,13 +101,23 @@ def heldout_poses(center: np.ndarray, n: int) -> list[np.ndarray]:
     return [sphere_pose(center, a, e) for a, e in zip(az, el, strict=True)]
 
 
-def capture(seed: int, quick: bool = False, renderer: Renderer | None = None) -> Capture:
-    """The 6 training views of one trial with their priors (sim sensors and prior simulators)."""
+def sim_models(sims: str) -> SimConfig:
+    """The sims' sensor and prior models of version ``sims`` ("v1" reproduces the earlier results)."""
+    cfg = SimConfig()
+    for section in (cfg.sensor, cfg.mono, cfg.masks):
+        section.model = sims  # type: ignore[assignment]
+    return cfg
+
+
+def capture(seed: int, quick: bool = False, renderer: Renderer | None = None, sims: str = "v1") -> Capture:
+    """The 6 training views of one trial with their priors (sim sensors and prior simulators of ``sims``)."""
     scene = build_scene(SCENE, 0)
     renderer = renderer or Renderer(scene)
     cam = camera(quick)
-    sensor = RgbdSensorModel()
-    pipe = PriorPipeline.from_config(PriorsConfig(), SimMonoDepth(), SimMaskGenerator(), SimMaskGenerator())
+    sim = sim_models(sims)
+    sensor = RgbdSensorModel(sim.sensor)
+    masks = SimMaskGenerator(sim.masks)
+    pipe = PriorPipeline.from_config(PriorsConfig(), SimMonoDepth(sim.mono), masks, masks)
     center = np.asarray(scene.object_center, dtype=np.float64)
     views, truths, priors = [], [], []
     for i, T in enumerate(training_poses(center, seed)):

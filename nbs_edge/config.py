@@ -144,6 +144,30 @@ class SimSensorConfig(Section):
     depth_max_m: float = Field(6.0, gt=0, description="no depth farther than this")
     specular_depth: Literal["mirror", "hole", "true"] = Field(
         "mirror", description="depth on specular objects: mirror image (wrong), hole, or the true surface")
+    # depth model v2 (sims/sensor_stereo.py): an active stereo camera; v1 = the quadratic law above
+    model: Literal["v1", "v2"] = Field("v2", description="depth error model: v1 (z^2 noise, edge holes) or "
+                                       "v2 (stereo: correlated noise, flying pixels, dropout, per-frame bias)")
+    stereo_baseline_m: float = Field(0.050, gt=0, description="v2: stereo baseline (D435 50 mm, OAK-D 75 mm)")
+    stereo_focal_px: float = Field(430.0, gt=0, description="v2: focal of the native depth image (D435 848x480 "
+                                   "~430 px, OAK-D 1280x800 ~800 px), not of the sim image")
+    disparity_noise_px: float = Field(0.15, ge=0, description="v2: disparity noise std sigma_d (px); "
+                                      "sigma_z = z^2 sigma_d / (f b)")
+    noise_correlation_px: float = Field(1.5, ge=0, description="v2: Gaussian correlation length of the "
+                                        "correlated part of the depth noise (sim px)")
+    noise_correlated_fraction: float = Field(0.5, ge=0, le=1, description="v2: share of the noise variance "
+                                             "that is spatially correlated")
+    edge_jump_m: float = Field(0.02, gt=0, description="v2: a depth step larger than this is a depth edge")
+    edge_band_px: int = Field(1, ge=0, description="v2: edge pixels plus this many px around them are mixed")
+    flying_pixel_fraction: float = Field(0.5, ge=0, le=1, description="v2: mixed edge pixels reported at a "
+                                         "depth between foreground and background (the rest are holes)")
+    dropout_dark_luminance: float = Field(0.08, ge=0, le=1, description="v2: darker surfaces start to drop out")
+    dropout_dark: float = Field(0.7, ge=0, le=1, description="v2: dropout probability on black")
+    dropout_grazing_start_deg: float = Field(60.0, gt=0, le=90, description="v2: dropout grows from this "
+                                             "incidence to certain at grazing_angle_deg")
+    dropout_specular: float = Field(0.5, ge=0, le=1, description="v2: dropout probability on specular surfaces")
+    dropout_blob_px: float = Field(1.5, ge=0, description="v2: dropout comes in blobs of about this size (px)")
+    frame_bias_scale_std: float = Field(0.002, ge=0, description="v2: per-frame depth scale error std")
+    frame_bias_offset_m: float = Field(0.001, ge=0, description="v2: per-frame depth offset std (m)")
 
 
 class SimMonoDepthConfig(Section):
@@ -152,6 +176,15 @@ class SimMonoDepthConfig(Section):
     blur_sigma_px: float = Field(1.0, ge=0, description="Gaussian blur of the inverse depth (px)")
     noise_std: float = Field(0.002, ge=0, description="relative multiplicative noise on the inverse depth")
     far_m: float = Field(10.0, gt=0, description="depth assumed where nothing is hit")
+    model: Literal["v1", "v2"] = Field("v2", description="v1: one affine map per segment; v2: adds smooth "
+                                       "warps inside segments, depth-edge bleeding, per-view drift")
+    warp_std: float = Field(0.05, ge=0, description="v2: relative amplitude of the smooth per-segment scale warp")
+    warp_length: float = Field(0.35, gt=0, description="v2: warp correlation length, fraction of the image width")
+    edge_bleed_px: float = Field(2.0, ge=0, description="v2: inverse depth blends across depth edges over this")
+    edge_jump: float = Field(0.1, gt=0, description="v2: relative depth step that counts as a depth edge")
+    disparity_shift_std: float = Field(0.04, ge=0, description="v2: per-view shift of the inverse depth, "
+                                       "relative to its median (affine-in-disparity error)")
+    view_scale_std: float = Field(0.1, ge=0, description="v2: per-view log-scale drift of the depth")
 
 
 class SimMaskConfig(Section):
@@ -160,6 +193,9 @@ class SimMaskConfig(Section):
     spurious_per_view: float = Field(0.5, ge=0, description="mean number of spurious masks per view (Poisson)")
     ragged_edge_px: float = Field(1.0, ge=0, description="amplitude of the boundary jitter (px)")
     min_area_px: int = Field(30, ge=1, description="instances smaller than this get no mask")
+    model: Literal["v1", "v2"] = Field("v2", description="v2 adds object-mask tracking failures")
+    track_failure_rate: float = Field(0.08, ge=0, le=1, description="v2: P(the propagated object mask fails "
+                                      "in a view): lost, leaking into a neighbour, or cut in part")
 
 
 class SimTactileConfig(Section):

@@ -14,6 +14,11 @@ faults at the rates of ``SimMaskConfig``:
 
 Masks come sorted by area, largest first, like SAM's automatic generator. Draws are seeded by
 ``ViewTruth.seed`` so a view always gets the same masks.
+
+Model ``"v2"`` (default; ``"v1"`` keeps the earlier behaviour) adds tracking failures of the propagated
+object mask: in a view, with probability ``track_failure_rate``, the mask is lost (empty), leaks into
+the neighbouring instance it touches most (the part of it within a third of the object's size), or
+keeps only a part of the object (cut at a random line through it). ``track_failure(view)`` says which.
 """
 
 from __future__ import annotations
@@ -129,6 +134,42 @@ class SimMaskGenerator:
         return self._ragged(view.instances == i, np.random.default_rng([view.seed, 0x9A17]))
 
     def object_mask(self, view: ViewTruth) -> np.ndarray:
-        """The target object's mask (bool [H, W]) as a propagated point prompt would give it: GT with ragged edges."""
+        """The target object's mask (bool [H, W]) as a propagated point prompt would give it: GT with ragged
+        edges (v2: sometimes a tracking failure, ``track_failure``)."""
         m = self._ragged(view.object_mask, np.random.default_rng([view.seed, 0x0B1E]))
-        return m & binary_dilation(view.object_mask, iterations=max(1, int(np.ceil(2 * self.cfg.ragged_edge_px))))
+        m &= binary_dilation(view.object_mask, iterations=max(1, int(np.ceil(2 * self.cfg.ragged_edge_px))))
+        mode = self.track_failure(view)
+        if mode == "lost":
+            return np.zeros_like(m)
+        if mode == "leak":
+            return m | self._leak(view)
+        if mode == "partial":
+            return m & self._part(view)
+        return m
+
+    def track_failure(self, view: ViewTruth) -> str | None:
+        """None, or how the object mask fails in this view: 'lost', 'leak' or 'partial' (v2)."""
+        if self.cfg.model != "v2" or not view.object_mask.any():
+            return None
+        rng = np.random.default_rng([view.seed, 0x7FA1])
+        if rng.random() >= self.cfg.track_failure_rate:
+            return None
+        return ("lost", "leak", "partial")[int(rng.integers(3))]
+
+    def _leak(self, view: ViewTruth) -> np.ndarray:
+        """The part of the instance touching the object most that lies within a third of the object's size."""
+        obj = view.object_mask
+        ring = binary_dilation(obj, iterations=1) & ~obj
+        ids, counts = np.unique(view.instances[ring & (view.instances > 0)], return_counts=True)
+        if not len(ids):
+            return np.zeros_like(obj)
+        reach = max(2, int(round(np.sqrt(obj.sum()) / 3)))
+        return (view.instances == ids[np.argmax(counts)]) & binary_dilation(obj, iterations=reach)
+
+    def _part(self, view: ViewTruth) -> np.ndarray:
+        """A random half-plane through the object's centroid (what is kept of a partly tracked mask)."""
+        rng = np.random.default_rng([view.seed, 0x7FA2])
+        ys, xs = np.nonzero(view.object_mask)
+        ang = rng.uniform(0, 2 * np.pi)
+        yy, xx = np.mgrid[0:view.shape[0], 0:view.shape[1]]
+        return (xx - xs.mean()) * np.cos(ang) + (yy - ys.mean()) * np.sin(ang) > 0

@@ -1,6 +1,7 @@
 """RGB-D sensor model: turns an exact :class:`RenderResult` into what an OAK-D/RealSense reports.
 
-Parameters (``SimSensorConfig``, all documented there):
+Parameters (``SimSensorConfig``, all documented there). Depth: ``model = "v2"`` (default) is the active
+stereo model of ``sensor_stereo.py``; ``"v1"`` the earlier model below, kept so old results reproduce:
 
 - depth noise: z_meas = z + N(0, sigma(z)), sigma(z) = ``depth_noise_base_m`` + ``depth_noise_quadratic`` * z^2
   (the paper's quadratic growth with distance);
@@ -22,6 +23,7 @@ import numpy as np
 
 from nbs_edge.config import SimSensorConfig
 from nbs_edge.sims.renderer import RenderResult
+from nbs_edge.sims.sensor_stereo import measure_stereo_depth, stereo_std
 
 
 class RgbdSensorModel:
@@ -31,7 +33,9 @@ class RgbdSensorModel:
         self.cfg = cfg or SimSensorConfig()
 
     def depth_std(self, z: np.ndarray | float) -> np.ndarray:
-        """Noise std (m) at depth z (m)."""
+        """Noise std (m) at depth z (m) (v2: the stereo law, without the per-frame bias)."""
+        if self.cfg.model == "v2":
+            return stereo_std(self.cfg, z)
         z = np.asarray(z, dtype=np.float64)
         return self.cfg.depth_noise_base_m + self.cfg.depth_noise_quadratic * z * z
 
@@ -63,6 +67,8 @@ class RgbdSensorModel:
     def measure_depth(self, gt: RenderResult, rng: np.random.Generator) -> np.ndarray:
         """Sensor depth (H, W) float32 metres, 0 = no reading."""
         z = self.reported_surface_depth(gt)
+        if self.cfg.model == "v2":
+            return measure_stereo_depth(self.cfg, z, gt, rng)
         hole = self.holes(z, gt)
         noisy = z + rng.standard_normal(z.shape) * self.depth_std(z)
         q = self.cfg.depth_quantization_m

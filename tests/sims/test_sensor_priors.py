@@ -34,7 +34,7 @@ def _lstsq_residual(x: np.ndarray, y: np.ndarray) -> float:
 
 
 def test_mono_depth_affine_error_is_per_object(table_view):
-    mono = SimMonoDepth(SimMonoDepthConfig(scale_std=0.15, shift_std_m=0.05, blur_sigma_px=1.0, noise_std=0.0))
+    mono = SimMonoDepth(SimMonoDepthConfig(model="v1", scale_std=0.15, shift_std_m=0.05, blur_sigma_px=1.0, noise_std=0.0))
     inv = mono.predict(np.zeros((*table_view.shape, 3), np.uint8), table_view)
     assert inv.dtype == np.float32 and np.all(np.isfinite(inv)) and inv.min() > 0 and inv.max() == pytest.approx(1.0)
     pred = 1.0 / inv.astype(np.float64)  # relative depth, affine in true depth per segment

@@ -1,4 +1,5 @@
-"""The RGB-D sensor model is measurable: quadratic noise law, holes, quantisation, mirror depth, colour."""
+"""The RGB-D sensor model v1 is measurable: quadratic noise law, holes, quantisation, mirror depth, colour
+(v2, the stereo model: test_sensor_stereo.py)."""
 
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ def _noise_residuals(model: RgbdSensorModel, z: float, frames: int = 2) -> np.nd
 
 @pytest.mark.parametrize("quant", [0.0, 0.001])
 def test_depth_noise_std_follows_the_quadratic_law(quant):
-    cfg = SimSensorConfig(depth_noise_base_m=0.001, depth_noise_quadratic=0.004, depth_quantization_m=quant,
+    cfg = SimSensorConfig(model="v1", depth_noise_base_m=0.001, depth_noise_quadratic=0.004, depth_quantization_m=quant,
                           depth_edge_hole_m=0.0)
     model = RgbdSensorModel(cfg)
     stds = {}
@@ -38,7 +39,7 @@ def test_depth_noise_std_follows_the_quadratic_law(quant):
 
 
 def test_depth_is_quantised_to_millimetres_and_zero_means_no_reading():
-    model = RgbdSensorModel(SimSensorConfig())
+    model = RgbdSensorModel(SimSensorConfig(model="v1"))
     gt = Renderer(scene_of(plane_object(0.75))).render(CAM, EYE)
     d = model.measure_depth(gt, np.random.default_rng(0)).astype(np.float64)
     valid = d > 0
@@ -47,7 +48,7 @@ def test_depth_is_quantised_to_millimetres_and_zero_means_no_reading():
 
 
 def test_holes_at_depth_edges_and_grazing_angles():
-    model = RgbdSensorModel(SimSensorConfig(depth_edge_hole_m=0.03, grazing_angle_deg=75.0))
+    model = RgbdSensorModel(SimSensorConfig(model="v1", depth_edge_hole_m=0.03, grazing_angle_deg=75.0))
     gt = Renderer(scene_of(plane_object(1.5, instance_id=1), sphere_object((0.0, 0.0, 0.8), 0.12))).render(CAM, EYE)
     d = model.measure_depth(gt, np.random.default_rng(1))
     sphere = gt.instances == 10
@@ -69,14 +70,14 @@ def test_mirror_like_object_reports_the_wrong_depth():
     gt = Renderer(scene).render(CAM, EYE)
     spec = gt.specular & (gt.cos_incidence > 0.7)
     assert spec.sum() > 50
-    mirror = RgbdSensorModel(SimSensorConfig(specular_depth="mirror"))
+    mirror = RgbdSensorModel(SimSensorConfig(model="v1", specular_depth="mirror"))
     d = mirror.measure_depth(gt, np.random.default_rng(0))
     seen = spec & (d > 0)
     # the reflected path goes back towards the camera and out of the scene, or beyond the surface
     assert np.all(d[seen] > gt.depth[seen] + 0.05)
-    holes = RgbdSensorModel(SimSensorConfig(specular_depth="hole")).measure_depth(gt, np.random.default_rng(0))
+    holes = RgbdSensorModel(SimSensorConfig(model="v1", specular_depth="hole")).measure_depth(gt, np.random.default_rng(0))
     assert np.all(holes[gt.specular] == 0)
-    true = RgbdSensorModel(SimSensorConfig(specular_depth="true", depth_noise_base_m=0.0,
+    true = RgbdSensorModel(SimSensorConfig(model="v1", specular_depth="true", depth_noise_base_m=0.0,
                                            depth_noise_quadratic=0.0)).measure_depth(gt, np.random.default_rng(0))
     assert np.allclose(true[spec], gt.depth[spec], atol=6e-4)
 
