@@ -77,3 +77,43 @@ def write_results(name: str, rows: list[dict]) -> Path:
     tmp.write_text(json.dumps(rows, indent=2) + "\n")
     tmp.replace(path)
     return path
+
+
+# --------------------------------------------------------------------------- provenance of results files
+
+REPO = Path(__file__).resolve().parent.parent
+CODE_TREES = ("nbs_edge", "sims")  # what a result depends on: the package and the sims installed into it
+
+
+def _git(*args: str) -> str | None:
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "-C", str(REPO), *args], capture_output=True, text=True, timeout=20)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return out.stdout.strip() if out.returncode == 0 else None
+
+
+def provenance(argv: list[str], config: dict) -> dict:
+    """What made a results file: commit, whether the code trees had local changes, command line, config."""
+    import sys
+
+    dirty = _git("status", "--porcelain", "--", *CODE_TREES)
+    return {"commit": _git("rev-parse", "HEAD"), "dirty": bool(dirty) if dirty is not None else None,
+            "command": " ".join([Path(sys.executable).name, "-m", *argv]), "config": config}
+
+
+def stale_reason(commit: str | None, dirty: bool | None = False) -> str | None:
+    """Why a results file made at ``commit`` no longer describes HEAD (None when it still does): its commit is
+    unknown or not an ancestor of HEAD, a code tree (``CODE_TREES``) changed since, or it had local changes."""
+    if not commit:
+        return "no commit recorded"
+    if dirty:
+        return "made with local changes"
+    if _git("merge-base", "--is-ancestor", commit, "HEAD") is None:
+        return f"commit {commit[:10]} is not an ancestor of HEAD"
+    for tree in CODE_TREES:
+        if _git("rev-parse", f"{commit}:{tree}") != _git("rev-parse", f"HEAD:{tree}"):
+            return f"{tree}/ changed since {commit[:10]}"
+    return None

@@ -1,24 +1,24 @@
 """The paper's offline FisherRF table: which next-best-view strategy gives the best held-out views.
 
-    python -m bench.nbv [--quick] [--scenes bunny table] [--seeds 0 1 2] [--steps S] [--views-to-add N]
-                        [--methods ...] [--jobs 2] [--hessian auto|exact|gram|hutchinson]
+    python -m bench.nbv [--split dev|test] [--seeds ...] [--scenes bunny table procedural] [--methods ...]
+                        [--quick] [--steps S] [--views-to-add N] [--sims v2|v1] [--hessian auto|exact|gram]
+                        [--jobs 2 | --ray ADDRESS|auto] [--resume] [--name N]
+    python -m bench.nbv --lambda-sweep [--split dev] ...   (lambda 1e-6..1e-1 x both reductions, fisher-depth)
+    python -m bench.nbv --report bench/results/nbv.json     (re-render the tables, marking a stale file)
 
-Per scene and seed (bench/nbv_setup.py): a posed sim capture (poses on the paper's sphere that the
-Gen3 reaches, sim RGB-D sensor noise, sim mono-depth and mask priors) is split into 6 random
-initial views and a candidate pool (the remaining captured views); held-out views are exact
-renders from the capture's eval poses, never trained on. Every method starts from the same lifted
-Gaussians, trains with every loss, and every ``select_every`` steps picks one view from the same
-offer (the first 10 untaken pool views of a permutation fixed by seed and round) through the
-supervisor's Selector; the view is added to the trainer (no reset). Offline: no camera
-optimisation, no reported-pose noise. Held-out PSNR / SSIM / D-ABS at the end; mean and std over seeds.
-Writes bench/results/nbv.{json,md,png} (``nbv_quick.*`` with --quick).
+Protocol (issue 15): scene seeds 100-199 are for development and parameter choice (``--split dev``, the
+default: seeds 100-102), seeds 0-7 are the test set, used only for the committed tables (``--split test``);
+seeds outside a split's range are refused. Per scene and seed (bench/nbv_setup.py): a posed sim capture
+(poses on the paper's sphere that the Gen3 reaches, sim sensors and priors of ``--sims``) is split into 6
+random initial views and a pool of 34; 34 held-out views are exact renders from eval poses, never trained
+on. Every method gets the same initial views, initial Gaussians, pool, offers (10 untaken pool views per
+round, a permutation fixed by seed and round), steps and seeds; a round adds the chosen view (no reset).
+Offline: no camera optimisation, no reported-pose noise. Paired differences fisher-depth - {random,
+farthest, fisher-rgb} per scene with paired-t 95 % CIs.
 
-Sizing (the full run: 2 scenes x 5 methods x 3 seeds = 30 trainings in ~11 min on the shared
-2-core box, 2 worker processes of 1 torch thread): 64x48 px, 600 steps, a view added every 120
-steps (4 views: 6 -> 10), 10 candidates per selection from a pool of 34 captured views, 10
-held-out views, at most 3000 Gaussians (the exact Hessians of every candidate and of every
-training view dominate the cost: ~0.3-0.5 s each here at this size). ``--quick``: 48x36 px, 120 steps,
-2 views added, 1 seed (~1 min).
+Runs go through bench.sweep (a local pool of ``--jobs`` processes, or Ray tasks with ``--ray``), one record
+per run in runs/sweeps/<name>/ (``--resume`` skips finished ones). Writes bench/results/<name>.{json,md,png}
+with the commit, the full config and the command line.
 """
 
 from __future__ import annotations
@@ -29,268 +29,212 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import math  # noqa: E402
-import multiprocessing  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
-from concurrent.futures import ProcessPoolExecutor  # noqa: E402
+from dataclasses import asdict  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.progress import Progress  # noqa: E402
 
-from bench.common import RESULTS_DIR, set_threads  # noqa: E402
-from bench.nbv_setup import Sizes, Trial, build_trial, candidate_pose  # noqa: E402
-from nbs_edge.splat.metrics import evaluate  # noqa: E402
-from nbs_edge.splat.trainer import Trainer  # noqa: E402
-from nbs_edge.supervisor.selection_stage import Selector  # noqa: E402
+from bench.common import RESULTS_DIR, provenance  # noqa: E402
+from bench.nbv_run import LAMBDAS, RESCORE_GRID, grid_key  # noqa: E402
+from bench.nbv_setup import Sizes, bench_config  # noqa: E402
+from bench.nbv_stats import (  # noqa: E402
+    METHODS,
+    PAIRS,
+    cache_savings,
+    dominated_share,
+    paired,
+    ranking_study,
+    summarise,
+    write_lambda_markdown,
+    write_markdown,
+    write_plot,
+)
+from bench.sweep import SweepError, Task, make_executor, run_sweep  # noqa: E402
+from nbs_edge.errors import ConfigError  # noqa: E402
 
-METHODS = ["random", "farthest", "fisher-rgb", "fisher-depth", "fisher-combined"]
-SCENES = ["bunny", "table"]
-METRICS = ("psnr", "ssim", "d_abs", "d_abs_o")
-PAPER_PSNR = {"random": 23.68, "farthest": None, "fisher-rgb": 24.36, "fisher-depth": 24.64, "fisher-combined": 24.73}
+SCENES = ["bunny", "table", "procedural"]
+SPLITS = {"dev": range(100, 200), "test": range(0, 8)}
+DEFAULT_SEEDS = {"dev": [100, 101, 102], "test": list(range(8))}
 FULL = Sizes()
-QUICK = Sizes(width=48, height=36, capture_views=16, eval_views=4, candidates=4, views_to_add=2, select_every=40,
+QUICK = Sizes(width=48, height=36, capture_views=16, eval_views=6, candidates=4, views_to_add=2, select_every=40,
               steps=120, max_gaussians=1500)
 
 
-def run_method(trial: Trial, method: str, seed: int) -> dict:
-    """Train from the trial's initial views, adding one selected pool view every select_every steps."""
-    cfg = trial.cfg.model_copy(deep=True)
-    cfg.fisher.strategy = method  # type: ignore[assignment]
-    sizes = trial.sizes
-    trainer = Trainer(trial.initial_model(), list(trial.initial), cfg.train, cfg.splat, seed=seed)
-    selector = Selector(cfg, None, seed=seed)  # type: ignore[arg-type]  # candidates come from the pool, not the planner
-    taken: set[int] = set()
-    picks: list[int] = []
-    selection_s: list[float] = []
-    offers: list[dict] = []
-    t0 = time.perf_counter()
-    for k, at_step in enumerate(sizes.selection_steps()):
-        trainer.train(at_step - trainer.step_count)
-        offer = trial.candidates(k, taken)
-        if not offer:
-            break
-        outcome = selector.select(trainer.snapshot(), list(trainer.views), [candidate_pose(trial.pool[i]) for i in offer],
-                                  trial.pool[0].camera, trainer.active_sh_degree(), math.inf)
-        if outcome.selection.best is None:
-            raise RuntimeError(f"{method}: no candidate could be scored at round {k}: {outcome.selection.errors}")
-        best = offer[outcome.selection.best]
-        offers.append({"offer": offer, "scores": [None if math.isnan(x) else x for x in outcome.selection.scores]})
-        trainer.add_view(trial.pool[best])
-        taken.add(best)
-        picks.append(best)
-        selection_s.append(outcome.selection.elapsed)
-    trainer.train(sizes.steps - trainer.step_count)
-    train_s = time.perf_counter() - t0
-    m = evaluate(trainer.snapshot(), trial.heldout, None, None, trainer.backend)
-    return {"scene": trial.scene, "method": method, "seed": seed, **{k: float(m[k]) for k in METRICS},
-            "picks": picks, "selection_s": selection_s, "offers": offers, "views": len(trainer.views),
-            "gaussians": trainer.model.num_gaussians, "seconds": train_s}
+def check_seeds(split: str, seeds: list[int]) -> None:
+    """ConfigError unless every seed belongs to the split (dev 100-199, test 0-7)."""
+    bad = [s for s in seeds if s not in SPLITS[split]]
+    if bad:
+        r = SPLITS[split]
+        raise ConfigError(f"nbv: seeds {bad} are not in the {split} split ({r.start}-{r.stop - 1}); parameters are "
+                          "chosen on dev seeds only and the test seeds are only for the committed tables")
 
 
-_TRIALS: dict[tuple, Trial] = {}
-
-
-def run_task(scene: str, seed: int, method: str, sizes: Sizes, hessian: str) -> dict:
-    """One (scene, seed, method) run; the trial is built once per worker process (it is deterministic)."""
-    key = (scene, seed, sizes, hessian)
-    if key not in _TRIALS:
-        _TRIALS.clear()
-        _TRIALS[key] = build_trial(scene, seed, sizes, hessian)
-    return run_method(_TRIALS[key], method, seed)
-
-
-class _Inline:
-    """An executor that runs each task in this process when its result is asked for (jobs = 1)."""
-
-    def __enter__(self) -> _Inline:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        pass
-
-    def submit(self, fn, *args):  # noqa: ANN001, ANN201
-        return _Deferred(lambda: fn(*args))
-
-
-class _Deferred:
-    """A result computed when asked for (so an inline run reports each task as it ends)."""
-
-    def __init__(self, fn) -> None:  # noqa: ANN001
-        self._fn = fn
-
-    def result(self):  # noqa: ANN201
-        return self._fn()
-
-
-def _executor(jobs: int, threads: int):  # noqa: ANN202
-    if jobs <= 1:
-        return _Inline()
-    return ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=set_threads,
-                               initargs=(threads,))
-
-
-def _auto_method() -> str:
-    from nbs_edge.fisher.hessian import gram_available
-
-    return "gram" if gram_available() else "exact"
-
-
-def summarise(runs: list[dict]) -> dict[str, dict[str, dict[str, float]]]:
-    """scene -> method -> {metric: mean over seeds, metric_std: population std, n}."""
-    out: dict[str, dict[str, dict[str, float]]] = {}
-    for r in runs:
-        out.setdefault(r["scene"], {}).setdefault(r["method"], {})
-    for scene, methods in out.items():
-        for method in methods:
-            rs = [r for r in runs if r["scene"] == scene and r["method"] == method]
-            row: dict[str, float] = {"n": len(rs)}
-            for k in METRICS:
-                vals = np.array([r[k] for r in rs], dtype=float)
-                finite = vals[np.isfinite(vals)]
-                row[k] = float(finite.mean()) if finite.size else math.nan
-                row[f"{k}_std"] = float(finite.std()) if finite.size else math.nan
-            methods[method] = row
-    return out
-
-
-def paired_margin(runs: list[dict], scene: str, a: str, b: str) -> dict[str, float] | None:
-    """Mean and std over seeds of PSNR(a) - PSNR(b) on the same seed, and the seed std of each method."""
-    by = {(r["method"], r["seed"]): r["psnr"] for r in runs if r["scene"] == scene}
-    seeds = sorted({s for (m, s) in by if m == a} & {s for (m, s) in by if m == b})
-    if not seeds:
-        return None
-    d = np.array([by[(a, s)] - by[(b, s)] for s in seeds])
-    sa = np.std([by[(a, s)] for s in seeds])
-    sb = np.std([by[(b, s)] for s in seeds])
-    return {"margin_db": float(d.mean()), "paired_std_db": float(d.std()), "wins": int((d > 0).sum()),
-            "seeds": len(seeds), "seed_std_db": float(max(sa, sb)),
-            "exceeds_seed_std": bool(d.mean() > max(sa, sb))}
-
-
-def write_markdown(result: dict, path: Path) -> None:
-    lines = [f"# Next-best-view selection (offline FisherRF), sim scenes {', '.join(result['scenes'])}", "",
-             f"{result['initial_views']} initial views, {result['views_to_add']} views added (one every "
-             f"{result['select_every']} steps, {result['candidates']} candidates each from a pool of "
-             f"{result['pool_views']} captured views), {result['steps']} steps, {result['image']} px, "
-             f"{result['heldout_views']} held-out views, seeds {result['seeds']}, Hessian {result['hessian']}; "
-             f"{result['minutes']:.1f} min ({result.get('jobs', 1)} worker(s) x {result['threads']} torch thread(s)). "
-             "Mean +- std (population) over seeds. "
-             "Paper: Blender bunny, offline, select every 2000 of 15000 steps (PSNR).", ""]
-    for scene, methods in result["scenes"].items():
-        lines += [f"## {scene}", "", "| method | PSNR | SSIM | D-ABS (m) | D-ABS-O (m) | paper PSNR |",
-                  "|---|---|---|---|---|---|"]
-        for m in METHODS:
-            if m not in methods:
+def make_tasks(scenes: list[str], seeds: list[int], methods: list[str], sizes: Sizes, hessian: str, sims: str,
+               threads: int, lambda_sweep: bool = False, time_rebuild: bool = False) -> list[Task]:
+    """The grid as sweep tasks, bunny first (a cut-short run still answers bunny)."""
+    tasks = []
+    sz = asdict(sizes)
+    for scene in scenes:
+        for seed in seeds:
+            if lambda_sweep:
+                for lam, red in RESCORE_GRID:
+                    kw = {"scene": scene, "seed": seed, "method": methods[0], "sizes": sz, "hessian": hessian,
+                          "sims": sims, "fisher": {"lambda_": lam, "reduction": red}}
+                    tasks.append(Task(f"{scene}/s{seed}/{methods[0]}/{grid_key(lam, red)}", "bench.nbv_run:run_task",
+                                      kw, threads))
                 continue
-            r = methods[m]
-            p = PAPER_PSNR[m]
-            lines.append(f"| {m} | {r['psnr']:.2f} +- {r['psnr_std']:.2f} | {r['ssim']:.3f} +- {r['ssim_std']:.3f} | "
-                         f"{r['d_abs']:.4f} +- {r['d_abs_std']:.4f} | {r['d_abs_o']:.4f} +- {r['d_abs_o_std']:.4f} | "
-                         f"{'-' if p is None else f'{p:.2f}'} |")
-        mg = result["margins"].get(scene)
-        if mg:
-            lines += ["", f"fisher-depth - random: {mg['margin_db']:+.2f} dB (paired std {mg['paired_std_db']:.2f}, "
-                      f"{mg['wins']}/{mg['seeds']} seeds won; largest seed std {mg['seed_std_db']:.2f} dB: "
-                      f"{'exceeds' if mg['exceeds_seed_std'] else 'does not exceed'} it). Paper: +0.96 dB."]
-        lines.append("")
-    path.write_text("\n".join(lines) + "\n")
-
-
-def write_plot(result: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    scenes = list(result["scenes"])
-    fig, axes = plt.subplots(1, len(scenes), figsize=(6.5 * len(scenes), 4.2), squeeze=False)
-    for ax, scene in zip(axes[0], scenes, strict=True):
-        methods = [m for m in METHODS if m in result["scenes"][scene]]
-        rows = [result["scenes"][scene][m] for m in methods]
-        x = np.arange(len(methods))
-        ax.bar(x - 0.2, [r["psnr"] for r in rows], 0.4, yerr=[r["psnr_std"] for r in rows], capsize=3,
-               label=f"nbs-edge, sim {scene}")
-        ax.bar(x + 0.2, [PAPER_PSNR[m] or 0 for m in methods], 0.4, alpha=0.6, label="paper, Blender bunny")
-        lo = min([r["psnr"] - r["psnr_std"] for r in rows] + [v for v in PAPER_PSNR.values() if v]) - 1.0
-        hi = max([r["psnr"] + r["psnr_std"] for r in rows] + [v for v in PAPER_PSNR.values() if v]) + 0.5
-        ax.set_ylim(max(0.0, lo), hi)
-        ax.set_xticks(x, methods, rotation=20, ha="right")
-        ax.set_ylabel("held-out PSNR (dB)")
-        ax.set_title(f"{scene}: {len(result['seeds'])} seeds, mean +- std")
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+            for m in methods:
+                kw = {"scene": scene, "seed": seed, "method": m, "sizes": sz, "hessian": hessian, "sims": sims,
+                      "time_rebuild": time_rebuild}
+                tasks.append(Task(f"{scene}/s{seed}/{m}", "bench.nbv_run:run_task", kw, threads))
+    return tasks
 
 
 def result_document(runs: list[dict], sizes: Sizes, seeds: list[int], meta: dict) -> dict:
+    """The nbv.json document (issue 15 schema) plus the protocol, the study figures and the runs."""
     scenes = summarise(runs)
-    margins = {s: paired_margin(runs, s, "fisher-depth", "random") for s in scenes}
-    return {"scenes": scenes, "seeds": seeds, "steps": sizes.steps, "initial_views": sizes.initial_views,
+    pairs = {s: {f"{a}-vs-{b}": p for a, b in PAIRS if (p := paired(runs, s, a, b)) is not None} for s in scenes}
+    return {"scenes": scenes, "paired": pairs, "seeds": seeds, "heldout": sizes.eval_views, "width": sizes.width,
+            "height": sizes.height, "steps": sizes.steps, "initial_views": sizes.initial_views,
             "views_to_add": sizes.views_to_add, "select_every": sizes.select_every, "candidates": sizes.candidates,
-            "pool_views": sizes.capture_views - sizes.initial_views, "heldout_views": sizes.eval_views,
-            "image": f"{sizes.width}x{sizes.height}", "offline": {"camera_opt": False, "pose_noise": False},
-            "margins": {s: m for s, m in margins.items() if m is not None}, "paper_psnr": PAPER_PSNR,
-            **meta, "runs": runs}
+            "pool_views": sizes.capture_views - sizes.initial_views,
+            "offline": {"camera_opt": False, "pose_noise": False}, "dominated": dominated_share(runs),
+            "h_train_cache": cache_savings(runs), **meta, "runs": runs}
 
 
-def main() -> None:
+def lambda_document(runs: list[dict], sizes: Sizes, seeds: list[int], meta: dict) -> dict:
+    """Ranking (tau vs the default) and held-out PSNR per (lambda, reduction)."""
+    study = ranking_study(runs)
+    default = (1e-6, "per_parameter")
+    tagged = [{**r, "method": grid_key(r["fisher"]["lambda_"], r["fisher"]["reduction"])} for r in runs]
+    for key, row in study.items():
+        rs = [r for r in tagged if r["method"] == key]
+        row["psnr"] = float(np.mean([r["psnr"] for r in rs])) if rs else None
+        row["psnr_std"] = float(np.std([r["psnr"] for r in rs])) if rs else None
+        if key != grid_key(*default):
+            per_scene = [paired(tagged, s, key, grid_key(*default)) for s in {r["scene"] for r in tagged}]
+            diffs = [p for p in per_scene if p]
+            row["vs_default"] = diffs[0] if len(diffs) == 1 else _pool_pairs(tagged, key, grid_key(*default))
+        row["dominated"] = dominated_share([r for r in tagged if r["method"] == key]).get(key)
+    return {"grid": study, "seeds": seeds, "scenes_list": sorted({r["scene"] for r in runs}), "width": sizes.width,
+            "height": sizes.height, "steps": sizes.steps, "lambdas": list(LAMBDAS), **meta, "runs": runs}
+
+
+def _pool_pairs(runs: list[dict], a: str, b: str) -> dict | None:
+    """Paired difference over (scene, seed) pairs of every scene together."""
+    merged = [{**r, "scene": "all", "seed": (r["scene"], r["seed"])} for r in runs]
+    return paired(merged, "all", a, b)
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="tiny images and schedule, 1 seed (same code path)")
-    ap.add_argument("--scenes", nargs="+", default=SCENES, choices=SCENES)
-    ap.add_argument("--methods", nargs="+", default=METHODS, choices=METHODS)
+    ap.add_argument("--split", choices=list(SPLITS), default="dev")
     ap.add_argument("--seeds", type=int, nargs="+", default=None)
+    ap.add_argument("--scenes", nargs="+", default=None, choices=SCENES, help="default: all (--quick: bunny)")
+    ap.add_argument("--methods", nargs="+", default=METHODS, choices=METHODS)
+    ap.add_argument("--quick", action="store_true", help="tiny images and schedule (same code path)")
     ap.add_argument("--steps", type=int, default=None, help="total steps (select_every scales along)")
-    ap.add_argument("--views-to-add", type=int, default=None,
-                    help="views added (select_every becomes steps // (views + 1))")
+    ap.add_argument("--views-to-add", type=int, default=None, help="views added (select_every = steps // (n + 1))")
+    ap.add_argument("--width", type=int, default=None)
+    ap.add_argument("--height", type=int, default=None)
+    ap.add_argument("--heldout", type=int, default=None)
     ap.add_argument("--hessian", default="auto", choices=["auto", "exact", "gram", "hutchinson"])
-    ap.add_argument("--threads", type=int, default=None)
-    ap.add_argument("--jobs", type=int, default=2,
-                    help="worker processes (1 torch thread each when > 1; faster than 2 threads on a busy 2-core box)")
-    ap.add_argument("--name", default=None, help="results file stem (default nbv / nbv_quick)")
-    args = ap.parse_args()
-    threads = set_threads(args.threads or (1 if args.jobs > 1 else None))
+    ap.add_argument("--sims", default="v2", choices=["v1", "v2"], help="sim sensor and prior models")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads per run")
+    ap.add_argument("--jobs", type=int, default=2, help="local worker processes")
+    ap.add_argument("--ray", default=None, metavar="ADDRESS", help="run as Ray tasks on this cluster (or 'auto')")
+    ap.add_argument("--resume", action="store_true", help="skip runs whose record exists")
+    ap.add_argument("--lambda-sweep", action="store_true", help="lambda x reduction study of the first method")
+    ap.add_argument("--time-rebuild", action="store_true", help="also time an H_train rebuild every round")
+    ap.add_argument("--name", default=None, help="results file stem")
+    ap.add_argument("--report", default=None, metavar="JSON", help="re-render the markdown of a results file")
+    return ap.parse_args(argv)
+
+
+def sizes_of(args: argparse.Namespace) -> Sizes:
     sizes = QUICK if args.quick else FULL
+    d = asdict(sizes)
     if args.steps:
-        every = max(1, args.steps * sizes.select_every // sizes.steps)
-        sizes = Sizes(**{**sizes.__dict__, "steps": args.steps, "select_every": every})
+        d["select_every"] = max(1, args.steps * sizes.select_every // sizes.steps)
+        d["steps"] = args.steps
     if args.views_to_add:
-        sizes = Sizes(**{**sizes.__dict__, "views_to_add": args.views_to_add,
-                         "select_every": sizes.steps // (args.views_to_add + 1)})
-    seeds = args.seeds if args.seeds is not None else ([0] if args.quick else [0, 1, 2])
-    name = args.name or ("nbv_quick" if args.quick else "nbv")
+        d["views_to_add"] = args.views_to_add
+        d["select_every"] = d["steps"] // (args.views_to_add + 1)
+    for k in ("width", "height"):
+        if getattr(args, k):
+            d[k] = getattr(args, k)
+    if args.heldout:
+        d["eval_views"] = args.heldout
+    return Sizes(**d)
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
     console = Console()
-    t_start = time.perf_counter()
-    runs: list[dict] = []
-    hessian = _auto_method() if args.hessian == "auto" else args.hessian
-    meta = {"threads": threads, "jobs": args.jobs, "hessian": hessian}
+    if args.report:
+        doc = json.loads(Path(args.report).read_text())
+        out = Path(args.report).with_suffix(".md")
+        (write_lambda_markdown if "grid" in doc else write_markdown)(doc, out)
+        console.print(f"wrote {out}")
+        return
+    try:
+        seeds = args.seeds if args.seeds is not None else DEFAULT_SEEDS[args.split][:1 if args.quick else None]
+        args.scenes = args.scenes or (["bunny"] if args.quick else SCENES)
+        check_seeds(args.split, seeds)
+        if args.lambda_sweep and args.split != "dev":
+            raise ConfigError("nbv: --lambda-sweep chooses parameters: dev seeds only")
+        methods = args.methods if not args.lambda_sweep else [m for m in args.methods if m.startswith("fisher")][:1]
+        if args.lambda_sweep and args.methods == METHODS:
+            methods = ["fisher-depth"]
+        executor = make_executor(args.ray, args.jobs)
+    except (ConfigError, SweepError) as exc:
+        console.print(f"[red]{exc}[/red]")
+        raise SystemExit(2) from None
+    sizes = sizes_of(args)
+    name = args.name or ("nbv_lambda" if args.lambda_sweep else ("nbv" if args.split == "test" else "nbv_dev"))
+    if args.quick and not args.name:
+        name += "_quick"
+    tasks = make_tasks(args.scenes, seeds, methods, sizes, args.hessian, args.sims, args.threads,
+                       args.lambda_sweep, args.time_rebuild)
+    cfg = bench_config(args.scenes[0], sizes, args.hessian, seeds[0], args.sims).model_dump(mode="json",
+                                                                                            by_alias=True)
+    meta = {"split": args.split, "sims": args.sims, "hessian": args.hessian, "threads": args.threads,
+            "executor": "ray" if args.ray else f"local x{args.jobs}",
+            **provenance(["bench.nbv", *(sys.argv[1:] if argv is None else argv)],
+                         {"sizes": asdict(sizes), "methods": methods, "scenes": args.scenes, "bench_config": cfg})}
+    t0 = time.perf_counter()
+    with Progress(console=console) as bar:
+        task_bar = bar.add_task(name, total=len(tasks))
+
+        def show(rec: dict, resumed: bool) -> None:
+            r = rec["result"]
+            tag = " (resumed)" if resumed else f" ({rec['seconds']:.0f} s)"
+            bar.console.print(f"{rec['key']:44s} PSNR {r['psnr']:.2f} SSIM {r['ssim']:.3f} picks {r['picks']}{tag}")
+            bar.advance(task_bar)
+
+        records = run_sweep(tasks, Path("runs/sweeps") / name, executor, args.resume, show)
+    runs = [r["result"] for r in records]
+    meta["minutes"] = (time.perf_counter() - t0) / 60
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
-    tasks = [(scene, seed, m) for scene in args.scenes for seed in seeds for m in args.methods]
-    with Progress(console=console) as bar, _executor(args.jobs, threads) as pool:
-        task = bar.add_task("nbv", total=len(tasks))
-        futures = [pool.submit(run_task, scene, seed, m, sizes, args.hessian) for scene, seed, m in tasks]
-        for fut in futures:  # in submission order: bunny first, so a cut-short run still answers bunny
-            r = fut.result()
-            runs.append(r)
-            bar.console.print(f"{r['scene']} seed {r['seed']} {r['method']:16s} PSNR {r['psnr']:.2f} SSIM {r['ssim']:.3f} "
-                              f"D-ABS {r['d_abs']:.4f} picks {r['picks']} ({r['seconds']:.0f} s, "
-                              f"selection {sum(r['selection_s']):.1f} s)")
-            bar.advance(task)
-            partial = result_document(runs, sizes, seeds, {**meta, "minutes": (time.perf_counter() - t_start) / 60,
-                                                           "complete": False})
-            (RESULTS_DIR / f"{name}.json").write_text(json.dumps(partial, indent=2) + "\n")
-    doc = result_document(runs, sizes, seeds, {**meta, "minutes": (time.perf_counter() - t_start) / 60,
-                                               "complete": True})
-    (RESULTS_DIR / f"{name}.json").write_text(json.dumps(doc, indent=2) + "\n")
-    write_markdown(doc, RESULTS_DIR / f"{name}.md")
-    write_plot(doc, RESULTS_DIR / f"{name}.png")
-    for scene, mg in doc["margins"].items():
-        console.print(f"{scene}: fisher-depth - random = [bold]{mg['margin_db']:+.2f} dB[/] "
-                      f"({mg['wins']}/{mg['seeds']} seeds; seed std {mg['seed_std_db']:.2f} dB; "
-                      f"{'exceeds' if mg['exceeds_seed_std'] else 'within'} seed std); paper +0.96 dB")
-    console.print(f"{doc['minutes']:.1f} min; wrote {RESULTS_DIR / name}.{{json,md,png}}")
+    if args.lambda_sweep:
+        doc = lambda_document(runs, sizes, seeds, {**meta, "method": methods[0]})
+        (RESULTS_DIR / f"{name}.json").write_text(json.dumps(doc, indent=1) + "\n")
+        write_lambda_markdown(doc, RESULTS_DIR / f"{name}.md")
+    else:
+        doc = result_document(runs, sizes, seeds, meta)
+        (RESULTS_DIR / f"{name}.json").write_text(json.dumps(doc, indent=1) + "\n")
+        write_markdown(doc, RESULTS_DIR / f"{name}.md")
+        write_plot(doc, RESULTS_DIR / f"{name}.png")
+        for scene, pairs in doc["paired"].items():
+            for label, p in pairs.items():
+                ci = p["ci95"]
+                ci_s = "n/a" if ci is None else f"[{ci[0]:+.2f}, {ci[1]:+.2f}]"
+                console.print(f"{scene}: {label} = [bold]{p['mean_db']:+.2f} dB[/] 95 % CI {ci_s} ({p['wins']}/{p['n']})")
+    console.print(f"{meta['minutes']:.1f} min; wrote {RESULTS_DIR / name}.{{json,md}}")
 
 
 if __name__ == "__main__":

@@ -29,10 +29,10 @@ from nbs_edge.supervisor.views import process_frame, training_view
 class Sizes:
     """How big one trial is: image, capture, schedule."""
 
-    width: int = 64
-    height: int = 48
+    width: int = 96
+    height: int = 72
     capture_views: int = 40  # posed views captured; initial views are drawn from them, the rest is the pool
-    eval_views: int = 10
+    eval_views: int = 34  # held-out views (the paper's 34), exact renders never trained on
     initial_views: int = 6
     candidates: int = 10  # candidates offered per selection (drawn from the untaken pool)
     views_to_add: int = 4
@@ -71,12 +71,14 @@ class Trial:
         return [int(i) for i in order if int(i) not in taken][: self.sizes.candidates]
 
 
-def bench_config(scene: str, sizes: Sizes, method: str = "auto") -> NbsConfig:
-    """The config of the benchmark: sim priors, no camera optimisation, no reported-pose noise."""
+def bench_config(scene: str, sizes: Sizes, method: str = "auto", seed: int = 0, sims: str = "v2") -> NbsConfig:
+    """The config of the benchmark: scene of ``seed``, sim sensor and prior models ``sims`` ("v1" = the earlier
+    ones), no camera optimisation, no reported-pose noise."""
     return parse_config({
-        "scene": {"name": scene, "seed": 0},
+        "scene": {"name": scene, "seed": seed},
         "camera": {"type": "sim", "width": sizes.width, "height": sizes.height},
-        "sim": {"sensor": {"pose_noise_trans_m": 0.0, "pose_noise_rot_deg": 0.0}},
+        "sim": {"sensor": {"pose_noise_trans_m": 0.0, "pose_noise_rot_deg": 0.0, "model": sims},
+                "mono": {"model": sims}, "masks": {"model": sims}},
         "priors": {"mono_depth": {"type": "sim"}, "masks": {"type": "sim"}, "lifting": {"fraction": 0.02}},
         "splat": {"sh_degree": 1, "sh_increase_every": max(1, sizes.steps // 3)},
         "train": {"steps": sizes.steps, "camera_opt": {"enabled": False},
@@ -108,9 +110,9 @@ def split_capture(n_capture: int, n_initial: int, seed: int) -> tuple[list[int],
     return sorted(int(i) for i in order[:n_initial]), sorted(int(i) for i in order[n_initial:])
 
 
-def build_trial(scene: str, seed: int, sizes: Sizes, method: str = "auto") -> Trial:
+def build_trial(scene: str, seed: int, sizes: Sizes, method: str = "auto", sims: str = "v2") -> Trial:
     """Capture (plan_capture poses, sim sensors), priors of every view, held-out renders, lifted init."""
-    cfg = bench_config(scene, sizes, method)
+    cfg = bench_config(scene, sizes, method, seed, sims)
     world = SimWorld(cfg)
     plan = plan_capture(cfg, sizes.capture_views, sizes.eval_views, seed)
     cam = _CaptureCamera()

@@ -1,4 +1,5 @@
-"""The next-best-view benchmark's own logic: shared trial data, the candidate offer, statistics, schema."""
+"""The next-best-view benchmark's own logic: shared trial data, the candidate offer, the protocol, statistics
+(paired CIs, ranking study), schema, provenance and staleness."""
 
 from __future__ import annotations
 
@@ -9,8 +10,12 @@ import numpy as np
 import pytest
 import torch
 
-from bench.nbv import PAPER_PSNR, paired_margin, result_document, run_method, summarise, write_markdown
+from bench.common import provenance, stale_reason
+from bench.nbv import check_seeds, lambda_document, make_tasks, result_document
+from bench.nbv_run import grid_key, run_method
 from bench.nbv_setup import Sizes, Trial, build_trial, split_capture
+from bench.nbv_stats import PAPER_PSNR, kendall_tau, paired, ranking_study, summarise, write_markdown
+from nbs_edge.errors import ConfigError
 
 TINY = Sizes(width=32, height=24, capture_views=9, eval_views=2, initial_views=3, candidates=3, views_to_add=2,
              select_every=6, steps=16, max_gaussians=600)
@@ -117,27 +122,92 @@ def test_summary_mean_and_population_std():
     assert r["n"] == 3
 
 
-def test_paired_margin():
-    m = paired_margin(_runs(), "bunny", "fisher-depth", "random")
+def test_paired_difference_with_a_paired_t_interval():
+    from scipy.stats import t
+
+    m = paired(_runs(), "bunny", "fisher-depth", "random")
     diffs = np.array([1.0, 0.5, 1.5])
-    assert m["margin_db"] == pytest.approx(diffs.mean())
-    assert m["paired_std_db"] == pytest.approx(diffs.std())
-    assert m["wins"] == 3 and m["seeds"] == 3
-    seed_std = max(np.std([20, 21, 23]), np.std([21, 21.5, 24.5]))
-    assert m["seed_std_db"] == pytest.approx(seed_std)
-    assert m["exceeds_seed_std"] is bool(diffs.mean() > seed_std)
-    assert paired_margin(_runs(), "table", "fisher-depth", "random") is None
+    half = t.ppf(0.975, 2) * diffs.std(ddof=1) / np.sqrt(3)
+    assert m["mean_db"] == pytest.approx(1.0) and m["ci95"] == pytest.approx([1.0 - half, 1.0 + half])
+    assert m["wins"] == 3 and m["n"] == 3 and m["excludes_zero"] is bool(1.0 - half > 0)
+    assert paired(_runs(), "table", "fisher-depth", "random") is None
+    one = [r for r in _runs() if r["seed"] == 0]
+    assert paired(one, "bunny", "fisher-depth", "random")["ci95"] is None  # one seed: no interval
 
 
 def test_result_schema_and_markdown(tmp_path):
-    doc = result_document(_runs(), Sizes(), [0, 1, 2], {"threads": 2, "hessian": "exact", "minutes": 1.0})
-    doc = json.loads(json.dumps(doc))  # JSON-serialisable
-    assert doc["seeds"] == [0, 1, 2] and doc["steps"] == Sizes().steps
+    meta = {"threads": 1, "hessian": "exact", "minutes": 1.0, "split": "dev", "sims": "v2",
+            **provenance(["bench.nbv"], {"x": 1})}
+    doc = json.loads(json.dumps(result_document(_runs(), Sizes(), [0, 1, 2], meta)))  # JSON-serialisable
+    assert doc["seeds"] == [0, 1, 2] and doc["heldout"] == 34 and (doc["width"], doc["height"]) == (96, 72)
+    assert doc["commit"] and doc["config"] == {"x": 1} and doc["command"].endswith("-m bench.nbv")
     for m in ("random", "fisher-depth"):
-        assert {"psnr", "psnr_std", "ssim", "d_abs"} <= set(doc["scenes"]["bunny"][m])
-    assert doc["margins"]["bunny"]["margin_db"] == pytest.approx(1.0)
+        assert {"psnr", "psnr_std", "ssim", "d_abs_o"} <= set(doc["scenes"]["bunny"][m])
+    p = doc["paired"]["bunny"]["fisher-depth-vs-random"]
+    assert p["mean_db"] == pytest.approx(1.0) and len(p["ci95"]) == 2
     md = tmp_path / "nbv.md"
     write_markdown(doc, md)
     text = md.read_text()
     assert "| random | 21.33 +- 1.25 |" in text
-    assert f"{PAPER_PSNR['fisher-depth']:.2f}" in text and "+1.00 dB" in text
+    assert f"{PAPER_PSNR['fisher-depth']:.2f}" in text and "fisher-depth-vs-random: +1.00 dB, 95 % CI [" in text
+    assert ("STALE" in text) is bool(stale_reason(doc["commit"], doc["dirty"]))
+    doc["commit"] = "0" * 40
+    write_markdown(doc, md)
+    assert "**STALE: commit 0000000000 is not an ancestor of HEAD.**" in md.read_text()
+
+
+def test_stale_reason():
+    import subprocess
+
+    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    assert stale_reason(head, False) is None
+    assert stale_reason(head, True) == "made with local changes"
+    assert stale_reason(None) == "no commit recorded"
+    first = subprocess.run(["git", "rev-list", "--max-parents=0", "HEAD"], capture_output=True,
+                           text=True).stdout.split()[0]
+    assert stale_reason(first, False) == f"nbs_edge/ changed since {first[:10]}"
+
+
+def test_protocol_seed_splits_and_tasks():
+    check_seeds("dev", [100, 150, 199])
+    check_seeds("test", list(range(8)))
+    with pytest.raises(ConfigError, match="not in the test split"):
+        check_seeds("test", [0, 100])
+    with pytest.raises(ConfigError, match="dev split"):
+        check_seeds("dev", [3])
+    tasks = make_tasks(["bunny", "table"], [100, 101], ["random", "fisher-depth"], Sizes(), "auto", "v2", 1)
+    assert [t.key for t in tasks][:2] == ["bunny/s100/random", "bunny/s100/fisher-depth"] and len(tasks) == 8
+    grid = make_tasks(["bunny"], [100], ["fisher-depth"], Sizes(), "auto", "v2", 1, lambda_sweep=True)
+    assert len(grid) == 12 and {t.kwargs["fisher"]["reduction"] for t in grid} == {"per_parameter", "per_gaussian"}
+
+
+def test_ranking_study_and_lambda_document():
+    base = grid_key(1e-6, "per_parameter")
+    rounds = [{"rescored": {base: [3.0, 2.0, 1.0], grid_key(1e-1, "per_parameter"): [1.0, 2.0, 3.0],
+                            grid_key(1e-3, "per_gaussian"): [3.0, 1.0, 2.0]}, "best": 0, "lambda_dominated": [0]}]
+    runs = []
+    for i, (lam, red) in enumerate([(1e-6, "per_parameter"), (1e-1, "per_parameter")]):
+        for seed in (100, 101):
+            runs.append({"scene": "bunny", "seed": seed, "method": "fisher-depth", "psnr": 20.0 + i + seed % 2,
+                         "ssim": 0.5, "d_abs": 0.1, "d_abs_o": 0.1, "rounds": rounds,
+                         "fisher": {"lambda_": lam, "reduction": red}})
+    study = ranking_study(runs)
+    assert study[base]["tau_mean"] == pytest.approx(1.0) and study[base]["same_pick"] == 1.0
+    assert study[grid_key(1e-1, "per_parameter")]["tau_mean"] == pytest.approx(-1.0)
+    assert study[grid_key(1e-3, "per_gaussian")]["tau_mean"] == pytest.approx(kendall_tau([3, 1, 2], [3, 2, 1]))
+    assert study[grid_key(1e-2, "per_parameter")]["tau_mean"] is None  # not rescored here
+    doc = json.loads(json.dumps(lambda_document(runs, Sizes(), [100, 101], {"method": "fisher-depth"})))
+    row = doc["grid"][grid_key(1e-1, "per_parameter")]
+    assert row["psnr"] == pytest.approx(21.5) and row["vs_default"]["mean_db"] == pytest.approx(1.0)
+    assert row["dominated"] == 1.0
+
+
+def test_fisher_runs_record_the_cache_and_the_rescored_grid(tiny_trial):
+    r = run_method(tiny_trial, "fisher-depth", seed=3, time_rebuild=True)
+    assert len(r["rounds"]) == TINY.views_to_add
+    first, second = r["rounds"]
+    assert first["h_train"]["action"] == "rebuilt" and first["h_train"]["views_computed"] == TINY.initial_views
+    assert second["h_train"]["views_computed"] == 1  # only the view added since (rows carried or reused)
+    assert second["h_train"]["action"] in ("carried", "reused") and second["h_train_rebuild_s"] > 0
+    assert len(first["rescored"]) == 12 and len(first["unseen_share"]) == len(first["offer"])
+    assert first["rescored"][grid_key(1e-6, "per_parameter")] == pytest.approx(first["scores"])
