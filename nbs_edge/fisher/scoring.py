@@ -131,21 +131,40 @@ class ScoreParts:
         return self.unseen_share > DOMINATED_SHARE
 
 
+def _rows_against(Hc: Tensor, inv: Tensor, reduction: str) -> Tensor:
+    """Each Gaussian's term [N] of R given 1 / (H_train + lambda) (``HTrain.reciprocal``)."""
+    if reduction == "per_gaussian":
+        return Hc.double().sum(dim=1) * inv
+    return (Hc.double() * inv).sum(dim=1)
+
+
 def score_parts(h_cand: ViewHessian, h_train: HTrain, weights: ScoreWeights, lam: float = 1e-6,
                 reduction: str = "per_parameter", object_prob: Tensor | None = None) -> ScoreParts:
-    """Score (module docstring) with the unseen Gaussians' part; ``object_prob`` [N] masks H_cand (touch)."""
-    outputs = [(w, getattr(h_cand, o), getattr(h_train, o)) for o, w in (("rgb", weights.rgb),
-                                                                        ("depth", weights.depth)) if w]
+    """Score (module docstring) with the unseen Gaussians' part; ``object_prob`` [N] masks H_cand (touch).
+
+    1 / (H_train + lambda) is computed once per H_train state and setting (``HTrain.reciprocal``), so
+    scoring many candidates against one H_train costs one multiply-add per entry each."""
+    outputs = [(o, w) for o, w in (("rgb", weights.rgb), ("depth", weights.depth)) if w]
     if not outputs:
         raise DataError("fisher score: both weights are 0")
-    seen = torch.zeros(h_train.num_gaussians, dtype=torch.bool)
-    for _w, _hc, ht in outputs:
-        seen |= (ht != 0).any(dim=1)
+    if h_cand.rgb.shape != h_train.rgb.shape:
+        raise DataError(f"fisher score: H_cand {tuple(h_cand.rgb.shape)} and H_train {tuple(h_train.rgb.shape)} "
+                        "differ; remap H_train after densification (HTrain.select / extend)")
+    if reduction not in REDUCTIONS:
+        raise DataError(f"fisher score: reduction must be one of {REDUCTIONS}, got {reduction!r}")
+    if lam <= 0:
+        raise DataError(f"fisher score: lambda must be > 0, got {lam}")
+    seen = h_train.seen(tuple(o for o, _ in outputs))
     if weights.combine == "hessian":
-        rows = ratio_rows(apply_mask(combine(h_cand, weights), object_prob), combine(h_train, weights), lam,
-                          reduction)
+        Hc = apply_mask(combine(h_cand, weights), object_prob)
+        _check_finite("H_cand", Hc)
+        rows = _rows_against(Hc, h_train.reciprocal(weights, lam, reduction), reduction)
     else:
-        rows = sum(w * ratio_rows(apply_mask(hc, object_prob), ht, lam, reduction) for w, hc, ht in outputs)
+        rows = torch.zeros(h_train.num_gaussians, dtype=torch.float64)
+        for o, w in outputs:
+            Hc = apply_mask(getattr(h_cand, o), object_prob)
+            _check_finite("H_cand", Hc)
+            rows += w * _rows_against(Hc, h_train.reciprocal(o, lam, reduction), reduction)
     return ScoreParts(float(rows.sum()), float(rows[~seen].sum()))
 
 
@@ -169,6 +188,37 @@ class HTrain:
         self.rgb = torch.zeros(num_gaussians, num_params, dtype=dtype)
         self.depth = torch.zeros(num_gaussians, num_params, dtype=dtype)
         self.num_views = 0
+        self._derived: dict[tuple, Tensor] = {}  # keyed on the tensors' identity and version (any change misses)
+
+    def _memo(self, key: tuple, build) -> Tensor:  # noqa: ANN001
+        state = (id(self.rgb), self.rgb._version, id(self.depth), self.depth._version)
+        k = (state, *key)
+        if k not in self._derived:
+            if len(self._derived) > 16 or any(d[0] != state for d in self._derived):
+                self._derived = {}
+            self._derived[k] = build()
+        return self._derived[k]
+
+    def reciprocal(self, output: str | ScoreWeights, lam: float, reduction: str) -> Tensor:
+        """1 / (H + lambda), float64: [N, P] per parameter, [N] per Gaussian; H is one output ('rgb', 'depth')
+        or the weighted mix (``ScoreWeights``). Computed once per state of H_train."""
+        def build() -> Tensor:
+            H = combine(self, output) if isinstance(output, ScoreWeights) else getattr(self, output)
+            _check_finite("H_train", H)
+            H = H.double()
+            return 1.0 / ((H.sum(dim=1) if reduction == "per_gaussian" else H) + lam)
+
+        return self._memo(("reciprocal", output, lam, reduction), build)
+
+    def seen(self, outputs: tuple[str, ...]) -> Tensor:
+        """[N] bool: Gaussians some training view has informed on through ``outputs`` (non-zero row)."""
+        def build() -> Tensor:
+            out = torch.zeros(self.num_gaussians, dtype=torch.bool)
+            for o in outputs:
+                out |= (getattr(self, o) != 0).any(dim=1)
+            return out
+
+        return self._memo(("seen", outputs), build)
 
     @property
     def num_gaussians(self) -> int:

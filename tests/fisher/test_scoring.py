@@ -141,6 +141,12 @@ def test_nan_and_shape_errors_are_typed():
     with pytest.raises(DataError, match="NaN"):
         train.add(bad)
     assert train.num_views == 1  # nothing was added
+    poisoned = HTrain(N, P)
+    poisoned.depth[1, 2] = math.inf
+    with pytest.raises(DataError, match="H_train has NaN"):
+        score(hc, poisoned, ScoreWeights.preset("depth"))
+    with pytest.raises(DataError, match="remap"):
+        score(hc, HTrain(N + 1, P), ScoreWeights.preset("depth"))
     with pytest.raises(DataError, match="remap"):
         score_matrices(torch.zeros(3, P), torch.zeros(4, P), 1e-6)
     with pytest.raises(DataError, match="lambda"):
@@ -159,6 +165,20 @@ def test_htrain_accumulates_incrementally(tiny):
     torch.testing.assert_close(acc.rgb, sum(h.rgb for h in hs))
     torch.testing.assert_close(acc.depth, HTrain.recompute(hs, params.num_gaussians, P).depth)
     assert acc.num_views == 3
+
+
+def test_reciprocal_is_cached_per_state_and_follows_every_change():
+    hc, ht = _h(16), _h(17)
+    train = HTrain(N, P)
+    train.add(ht)
+    w = ScoreWeights.preset("combined")
+    first = score(hc, train, w, 1e-3)
+    assert train.reciprocal("rgb", 1e-3, "per_parameter") is train.reciprocal("rgb", 1e-3, "per_parameter")
+    train.add(ht)  # in place: a new state, a new reciprocal
+    expected = 0.1 * float((hc.rgb / (2 * ht.rgb + 1e-3)).sum()) + float((hc.depth / (2 * ht.depth + 1e-3)).sum())
+    assert score(hc, train, w, 1e-3) == pytest.approx(expected, rel=1e-12) and expected < first
+    train.depth[0] = 0.0  # even a direct write
+    assert score(hc, train, w, 1e-3) > expected
 
 
 def test_htrain_follows_densification():
