@@ -117,3 +117,9 @@ def stale_reason(commit: str | None, dirty: bool | None = False) -> str | None:
         if _git("rev-parse", f"{commit}:{tree}") != _git("rev-parse", f"HEAD:{tree}"):
             return f"{tree}/ changed since {commit[:10]}"
     return None
+
+
+def stale_banner(doc: dict) -> list[str]:
+    """Markdown lines marking a results document STALE (``stale_reason``), or none."""
+    stale = stale_reason(doc.get("commit"), doc.get("dirty"))
+    return [f"**STALE: {stale}.** These figures do not describe the current code.", ""] if stale else []

@@ -48,7 +48,7 @@ import torch  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.progress import Progress  # noqa: E402
 
-from bench.common import RESULTS_DIR, provenance, stale_reason  # noqa: E402
+from bench.common import RESULTS_DIR, provenance, stale_banner  # noqa: E402
 from bench.fewshot_setup import (  # noqa: E402, F401  (SCENE, VIEWS, capture, depth_errors: used by the tests)
     METHODS,
     SCENE,
@@ -165,10 +165,7 @@ def write_markdown(doc: dict, path: Path) -> None:
     def fmt(v: float | None, d: int = 2) -> str:
         return "-" if v is None else f"{v:.{d}f}"
 
-    stale = stale_reason(doc.get("commit"), doc.get("dirty"))
-    lines = [f"# Few-shot ablation, sim `{doc['scene']}` scene, {doc['views']} views", ""]
-    if stale:
-        lines += [f"**STALE: {stale}.** These figures do not describe the current code.", ""]
+    lines = [f"# Few-shot ablation, sim `{doc['scene']}` scene, {doc['views']} views", "", *stale_banner(doc)]
     lines += [f"{doc['steps']} steps, seeds {doc['seeds']} ({doc.get('split')}), {doc['heldout']} held-out views, "
               f"{doc['image']} px, sims {doc.get('sims')}, pose noise on in every row; commit "
               f"{str(doc.get('commit'))[:10]}; {doc['minutes']:.1f} min. Mean +- std over seeds; paired-t 95 % CIs. "

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.common import stale_reason
+from bench.common import stale_banner
 from bench.nbv_run import LAMBDAS, METRICS, grid_key
 from nbs_edge.fisher.scoring import REDUCTIONS
 
@@ -127,10 +127,8 @@ def cache_savings(runs: list[dict]) -> dict:
 
 
 def write_markdown(doc: dict, path: Path) -> None:
-    stale = stale_reason(doc.get("commit"), doc.get("dirty"))
-    lines = [f"# Next-best-view selection (offline FisherRF), sim scenes {', '.join(doc['scenes'])}", ""]
-    if stale:
-        lines += [f"**STALE: {stale}.** These figures do not describe the current code.", ""]
+    lines = [f"# Next-best-view selection (offline FisherRF), sim scenes {', '.join(doc['scenes'])}", "",
+             *stale_banner(doc)]
     lines += [f"{doc['initial_views']} initial views, {doc['views_to_add']} views added (one every "
               f"{doc['select_every']} steps, {doc['candidates']} candidates each from a pool of "
               f"{doc['pool_views']} captured views), {doc['steps']} steps, {doc['width']}x{doc['height']} px, "
@@ -168,10 +166,7 @@ def write_markdown(doc: dict, path: Path) -> None:
 
 
 def write_lambda_markdown(doc: dict, path: Path) -> None:
-    stale = stale_reason(doc.get("commit"), doc.get("dirty"))
-    lines = ["# FisherRF regulariser and reduction study (development seeds)", ""]
-    if stale:
-        lines += [f"**STALE: {stale}.**", ""]
+    lines = ["# FisherRF regulariser and reduction study (development seeds)", "", *stale_banner(doc)]
     lines += [f"Method {doc['method']}, scenes {doc['scenes_list']}, seeds {doc['seeds']}, "
               f"{doc['width']}x{doc['height']} px, {doc['steps']} steps; commit {str(doc.get('commit'))[:10]}. "
               "Kendall tau of each round's candidate ranking against the default (lambda 1e-6, per parameter) on "

@@ -8,26 +8,13 @@ import pytest
 from scipy.ndimage import binary_erosion, distance_transform_edt
 
 from nbs_edge.config import SimMaskConfig, SimMonoDepthConfig
-from nbs_edge.geometry import look_at
-from nbs_edge.sims.renderer import Renderer
-from nbs_edge.sims.scenes import build_scene
 from nbs_edge.sims.sensors import SimMaskGenerator, SimMonoDepth, ViewTruth
-from nbs_edge.sims.world import sim_intrinsics
-from tests.sims.conftest import fast_cfg
+from tests.sims import test_sensor_priors
+
+table_view = test_sensor_priors.table_view  # the same table-scene view fixture as the v1 tests
 
 OFF = {"warp_std": 0.0, "edge_bleed_px": 0.0, "disparity_shift_std": 0.0, "view_scale_std": 0.0,
        "noise_std": 0.0, "blur_sigma_px": 0.0}
-
-
-@pytest.fixture(scope="module")
-def table_view() -> ViewTruth:
-    scene = build_scene("table", seed=2)
-    c = scene.object_center
-    T = look_at(c + np.array([-0.25, 0.05, 0.3]), c)
-    cfg = fast_cfg()
-    cfg.camera.width, cfg.camera.height = 160, 120
-    gt = Renderer(scene).render(sim_intrinsics(cfg), T)
-    return ViewTruth.from_render(gt, seed=11)
 
 
 def _affine_residual(pred: np.ndarray, z: np.ndarray) -> np.ndarray:
