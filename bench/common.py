@@ -79,16 +79,52 @@ def write_results(name: str, rows: list[dict]) -> Path:
     return path
 
 
-def git_commit() -> str:
-    """The checkout's HEAD commit, with ``+dirty`` when tracked files differ from it ("unknown" outside git)."""
+# --------------------------------------------------------------------------- provenance of results files
+
+REPO = Path(__file__).resolve().parent.parent
+CODE_TREES = ("nbs_edge", "sims", "hal", "drivers")  # what a result depends on: the code installed as nbs_edge
+
+
+def _git(*args: str) -> str | None:
     import subprocess
 
-    root = Path(__file__).resolve().parents[1]
     try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
-                              timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return head + ("+dirty" if dirty else "")
+        out = subprocess.run(["git", "-C", str(REPO), *args], capture_output=True, text=True, timeout=20)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return out.stdout.strip() if out.returncode == 0 else None
+
+
+def provenance(argv: list[str], config: dict) -> dict:
+    """What made a results file: commit, whether the code trees had local changes, command line, config."""
+    import sys
+
+    dirty = _git("status", "--porcelain", "--", *CODE_TREES)
+    return {"commit": _git("rev-parse", "HEAD"), "dirty": bool(dirty) if dirty is not None else None,
+            "command": " ".join([Path(sys.executable).name, "-m", *argv]), "config": config}
+
+
+def stale_reason(commit: str | None, dirty: bool | None = False) -> str | None:
+    """Why a results file made at ``commit`` no longer describes HEAD (None when it still does): its commit is
+    unknown or not an ancestor of HEAD, a code tree (``CODE_TREES``) changed since, or it had local changes."""
+    if not commit:
+        return "no commit recorded"
+    if dirty:
+        return "made with local changes"
+    if _git("merge-base", "--is-ancestor", commit, "HEAD") is None:
+        return f"commit {commit[:10]} is not an ancestor of HEAD"
+    for tree in CODE_TREES:
+        if _git("rev-parse", f"{commit}:{tree}") != _git("rev-parse", f"HEAD:{tree}"):
+            return f"{tree}/ changed since {commit[:10]}"
+    return None
+
+
+def stale_banner(doc: dict) -> list[str]:
+    """Markdown lines marking a results document STALE (``stale_reason``), or none."""
+    stale = stale_reason(doc.get("commit"), doc.get("dirty"))
+    return [f"**STALE: {stale}.** These figures do not describe the current code.", ""] if stale else []
+
+
+def git_commit() -> str:
+    """The checkout's HEAD commit ("unknown" outside git)."""
+    return _git("rev-parse", "HEAD") or "unknown"
