@@ -148,7 +148,11 @@ class KortexArm(DeviceBase):
         self._notice(f"cyclic_{event.kind}", event.message, event.data)
         if event.kind == "session_failed":
             self._cyclic_lost = event.message
-            log.error("arm '%s': %s", self.device_id, event.message)
+            log.error("arm '%s': %s; stopping the arm", self.device_id, event.message)
+            client = self.client
+            if client is not None:  # this runs on the client's loop: stop now, before anyone asks
+                task = asyncio.get_running_loop().create_task(client.stop())
+                task.add_done_callback(lambda t: t.cancelled() or t.exception())
 
     def _on_disconnect(self, exc: Exception) -> None:
         self._disconnected = True
@@ -246,6 +250,8 @@ class KortexArm(DeviceBase):
             raise ArmFaultError(f"arm '{self.device_id}': in fault ({', '.join(self._faults())}); clear_faults() first")
 
     async def _settled_state(self) -> ArmState:
+        if self._cyclic_lost:  # no feedback will come: say why rather than wait for it
+            raise ArmFaultError(f"arm '{self.device_id}': cyclic feedback lost: {self._cyclic_lost}")
         t_end = time.monotonic()
         if self._cyclic:  # a feedback cycle that started after the END notification
             for _ in range(5):

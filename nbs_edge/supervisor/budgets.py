@@ -50,11 +50,14 @@ async def hard_budget(stage: str, budget_s: float, events: EventLog) -> AsyncIte
     """Run an async block with a deadline; on expiry cancel it, record the overrun, raise DeviceTimeoutError."""
     timing = StageTiming(stage, budget_s)
     t0 = time.perf_counter()
+    deadline = asyncio.timeout(budget_s)
     try:
-        async with asyncio.timeout(budget_s):
+        async with deadline:
             yield timing
     except TimeoutError as exc:
         timing.elapsed_s = time.perf_counter() - t0
+        if not deadline.expired():  # the stage's own timeout (e.g. a device read): its error, not an overrun
+            raise
         _record(events, timing)
         raise DeviceTimeoutError(f"{stage}: exceeded its budget of {budget_s:.3f} s") from exc
     timing.elapsed_s = time.perf_counter() - t0

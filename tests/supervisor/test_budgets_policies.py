@@ -42,6 +42,19 @@ def test_hard_budget_cancels_and_raises():
     assert seen == [("/events", "overrun", "capture")]
 
 
+def test_a_timeout_inside_the_stage_is_its_own_error_not_a_budget_overrun():
+    """A device read that times out inside a long budget keeps its own message (no false 'exceeded 30 s')."""
+    events = EventLog()
+
+    async def scenario():
+        async with hard_budget("move", 30.0, events):
+            raise DeviceTimeoutError("arm0: no fresh reading within 0.500 s")
+
+    with pytest.raises(DeviceTimeoutError, match="no fresh reading within 0.500 s"):
+        asyncio.run(scenario())
+    assert events.of_kind("overrun") == []
+
+
 def test_retries_then_critical():
     events = EventLog()
     calls = {"n": 0}
