@@ -18,7 +18,15 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar
 
 import tomli_w
-from pydantic import BaseModel, ConfigDict, Field, SecretStr, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SecretStr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from nbs_edge.errors import ConfigError
 
@@ -42,6 +50,9 @@ class CameraConfig(Section):
     replay_file: str | None = Field(None, description="MCAP file for the mcap_replay backend")
     calibration_file: str | None = Field(None, description="calibration JSON (device-less testing)")
     options: dict[str, Any] = Field(default_factory=dict, description="backend-specific options")
+    intrinsics_file: str | None = Field(
+        None, description="intrinsics JSON from `nbs-edge calibrate intrinsics`; preferred over the factory "
+        "calibration, refused when written for another camera serial")
 
 
 class TactileConfig(Section):
@@ -101,24 +112,57 @@ class SafetyConfig(Section):
     heartbeat_timeout_s: float = Field(0.5, gt=0, description="no heartbeat back for this long counts as e-stop")
 
 
+def _check_rigid(v: list[list[float]] | None) -> list[list[float]] | None:
+    import numpy as np
+
+    if v is None:
+        return v
+    T = np.asarray(v, dtype=float)
+    if T.shape != (4, 4) or not np.allclose(T[3], [0, 0, 0, 1]):
+        raise ValueError("must be a 4x4 rigid transform with last row 0 0 0 1")
+    if not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6):
+        raise ValueError("rotation block is not orthonormal")
+    return v
+
+
 class HandEyeConfig(Section):
     T_tcp_camera: list[list[float]] = Field(
         default_factory=lambda: [[-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.05639], [0.0, 0.0, 1.0, -0.00305],
                                  [0.0, 0.0, 0.0, 1.0]],
         description="camera pose in the end_effector_link frame (GEN3.md colour module); replace by calibration",
     )
+    calibration_file: str | None = Field(
+        None, description="hand-eye JSON from `nbs-edge calibrate hand-eye`: its T_tcp_camera (and T_tcp_tactile) "
+        "replace the values here; give one or the other")
+    T_tcp_tactile: list[list[float]] | None = Field(
+        None, description="tactile gel centre pose in the end_effector_link frame (from the hand-eye file or CAD)")
 
-    @field_validator("T_tcp_camera")
+    @field_validator("T_tcp_camera", "T_tcp_tactile")
     @classmethod
-    def _is_rigid(cls, v: list[list[float]]) -> list[list[float]]:
+    def _is_rigid(cls, v: list[list[float]] | None) -> list[list[float]] | None:
+        return _check_rigid(v)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_calibration_file(cls, data: Any) -> Any:
+        """Transforms named by ``calibration_file`` are read at load time (errors name the file)."""
+        if not isinstance(data, dict) or not data.get("calibration_file"):
+            return data
+        from nbs_edge.calibration.files import read_hand_eye
+        from nbs_edge.errors import DataError
+
+        try:
+            found = read_hand_eye(data["calibration_file"])
+        except DataError as exc:
+            raise ValueError(str(exc)) from None
         import numpy as np
 
-        T = np.asarray(v, dtype=float)
-        if T.shape != (4, 4) or not np.allclose(T[3], [0, 0, 0, 1]):
-            raise ValueError("must be a 4x4 rigid transform with last row 0 0 0 1")
-        if not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6):
-            raise ValueError("rotation block is not orthonormal")
-        return v
+        differ = sorted(k for k, T in found.items() if data.get(k) is not None
+                        and not np.allclose(np.asarray(data[k], dtype=float), T, atol=1e-9))
+        if differ:
+            raise ValueError(f"{', '.join(differ)} given here differs from calibration_file "
+                             f"{data['calibration_file']}; give one or the other")
+        return {**data, **{k: T.tolist() for k, T in found.items()}}
 
 
 # --------------------------------------------------------------------------- scene and sims
@@ -175,6 +219,20 @@ class SimTactileConfig(Section):
         description="gel centre pose in the end_effector_link frame (z = the gel's axis)")
 
 
+class SimBoardConfig(Section):
+    """The ChArUco board of the ``calib`` scene (same keys as ``board.toml``) and where it lies."""
+
+    squares_x: int = Field(7, ge=2)
+    squares_y: int = Field(5, ge=2)
+    square_m: float = Field(0.04, gt=0, description="chessboard square side (m)")
+    marker_m: float = Field(0.03, gt=0, description="ArUco marker side (m)")
+    dictionary: str = Field("DICT_5X5_100", description="OpenCV ArUco dictionary name")
+    center_xy: tuple[float, float] | None = Field(None, description="board centre on the table (m); None = "
+                                                  "scene.object_center")
+    yaw_deg: float = Field(0.0, description="board x axis angle from the base x axis (deg)")
+    texels_per_square: int = Field(64, ge=8, description="texture resolution of the printed board")
+
+
 class SimConfig(Section):
     sensor: SimSensorConfig = Field(default_factory=SimSensorConfig)
     mono: SimMonoDepthConfig = Field(default_factory=SimMonoDepthConfig)
@@ -184,6 +242,25 @@ class SimConfig(Section):
     move_speed_scale: float = Field(1.0, gt=0, description="speed-up factor for sim moves")
     camera_fov_deg: float = Field(60.0, gt=0, lt=180, description="sim camera horizontal field of view")
     state_rate_hz: float = Field(50.0, gt=0, description="sim arm state publication rate")
+    camera_distortion: list[float] = Field(
+        default_factory=list, description="true Brown-Conrady lens distortion of the sim camera, OpenCV order "
+        "k1 k2 p1 p2 [k3 [k4 k5 k6]] (the renderer distorts the pixel rays); empty = none")
+    T_tcp_camera_true: list[list[float]] | None = Field(
+        None, description="true camera pose on the TCP that the sim renders from; None = hand_eye.T_tcp_camera "
+        "(the nominal pose the runtime believes)")
+    board: SimBoardConfig = Field(default_factory=SimBoardConfig, description="the calib scene's ChArUco board")
+
+    @field_validator("camera_distortion")
+    @classmethod
+    def _distortion_length(cls, v: list[float]) -> list[float]:
+        if len(v) not in (0, 4, 5, 8):
+            raise ValueError(f"needs 0, 4, 5 or 8 coefficients (k1 k2 p1 p2 [k3 [k4 k5 k6]]), got {len(v)}")
+        return v
+
+    @field_validator("T_tcp_camera_true")
+    @classmethod
+    def _true_is_rigid(cls, v: list[list[float]] | None) -> list[list[float]] | None:
+        return _check_rigid(v)
 
 
 # --------------------------------------------------------------------------- splatting and training

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nbs_edge.errors import DataError
-from nbs_edge.geometry import PinholeCamera
+from nbs_edge.geometry import FisheyeCamera, PinholeCamera
 from nbs_edge.sims.meshes import rows_times
 from nbs_edge.sims.scenes import Scene, SceneObject
 
@@ -128,6 +128,37 @@ class RenderResult:
         return self.instances > 0
 
 
+def pixel_rays(camera: PinholeCamera | FisheyeCamera, tolerance_px: float = 1e-6) -> np.ndarray:
+    """Unit rays (H, W, 3) whose projection through ``camera`` (with its distortion) is each pixel centre.
+
+    A pinhole camera with ``dist`` (Brown-Conrady) gets its undistorted rays polished by Newton steps
+    on the distortion, so every ray re-projects onto its pixel centre within ``tolerance_px``;
+    DataError where the distortion cannot be inverted over the image (it folds back).
+    """
+    rays = camera.rays()
+    if not isinstance(camera, PinholeCamera) or not camera.dist:
+        return rays
+    grid = camera.pixel_grid().reshape(-1, 2)
+    target = np.stack([(grid[:, 0] - camera.cx) / camera.fx, (grid[:, 1] - camera.cy) / camera.fy], axis=-1)
+    xy = rays.reshape(-1, 3)[:, :2] / rays.reshape(-1, 3)[:, 2:3]
+    h = 1e-7
+    for _ in range(8):
+        f0 = camera.distort_normalized(xy) - target
+        jx = (camera.distort_normalized(xy + [h, 0.0]) - camera.distort_normalized(xy - [h, 0.0])) / (2 * h)
+        jy = (camera.distort_normalized(xy + [0.0, h]) - camera.distort_normalized(xy - [0.0, h])) / (2 * h)
+        det = jx[:, 0] * jy[:, 1] - jy[:, 0] * jx[:, 1]
+        det = np.where(np.abs(det) < 1e-12, 1e-12, det)
+        xy = xy - np.stack([(jy[:, 1] * f0[:, 0] - jy[:, 0] * f0[:, 1]) / det,
+                            (-jx[:, 1] * f0[:, 0] + jx[:, 0] * f0[:, 1]) / det], axis=-1)
+    uv, _ = camera.project(np.concatenate([xy, np.ones((len(xy), 1))], axis=1))
+    err = np.abs(uv - grid).max()
+    if not np.isfinite(err) or err > tolerance_px:
+        raise DataError(f"camera distortion {camera.dist} cannot be inverted over the {camera.width}x{camera.height} "
+                        f"image (a pixel ray re-projects {err:.3g} px off)")
+    d = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+    return (d / np.linalg.norm(d, axis=1, keepdims=True)).reshape(camera.height, camera.width, 3)
+
+
 def check_pose(T: np.ndarray, what: str = "T_world_camera") -> np.ndarray:
     """A finite rigid (4, 4) float64 pose, or DataError naming ``what``."""
     T = np.asarray(T, dtype=np.float64)
@@ -173,7 +204,7 @@ class Renderer:
         self._obj_target = np.array([o.is_target for o in self.objects])
         self._obj_specular = np.array([o.specular for o in self.objects])
         self._backend = _make_backend(self._tri)
-        self._ray_cache: dict[PinholeCamera, np.ndarray] = {}
+        self._ray_cache: dict[PinholeCamera | FisheyeCamera, tuple[np.ndarray, np.ndarray]] = {}
 
     @property
     def n_triangles(self) -> int:
@@ -200,33 +231,43 @@ class Renderer:
         n = np.einsum("nk,nkj->nj", w, cn).astype(np.float64)
         return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
-    def _shade(self, points: np.ndarray, normals: np.ndarray, face: np.ndarray) -> np.ndarray:
-        """Lambert + ambient colour (N, 3) of hits at world points with camera-facing normals."""
+    def _shade(self, points: np.ndarray, normals: np.ndarray, face: np.ndarray,
+               footprint: np.ndarray | None = None) -> np.ndarray:
+        """Lambert + ambient colour (N, 3) of hits at world points with camera-facing normals;
+        ``footprint`` (N,): each hit's pixel size on the surface (m), for filtered image textures."""
         obj = self._face_obj[face]
         albedo = np.zeros((len(points), 3))
         for k in np.unique(obj):
             sel = obj == k
-            albedo[sel] = self.objects[k].texture.evaluate(points[sel])
+            albedo[sel] = self.objects[k].texture.evaluate(points[sel], None if footprint is None else footprint[sel])
         lam = np.clip(rows_times(normals, self.scene.light_dir[:, None])[:, 0], 0.0, 1.0)
         a = self.scene.ambient
         return albedo * (a + (1 - a) * lam)[:, None]
 
     # ------------------------------------------------------------------ views
 
-    def _camera_rays(self, camera: PinholeCamera) -> np.ndarray:
-        rays = self._ray_cache.get(camera)
-        if rays is None:
-            rays = camera.rays().reshape(-1, 3)
+    def _camera_rays(self, camera: PinholeCamera | FisheyeCamera) -> tuple[np.ndarray, np.ndarray]:
+        """Unit rays [N, 3] through the pixel centres (camera frame) and each pixel's angular size [N] (rad)."""
+        cached = self._ray_cache.get(camera)
+        if cached is None:
+            rays = pixel_rays(camera)  # [H, W, 3]
+            du = np.linalg.norm(np.gradient(rays, axis=1), axis=-1)
+            dv = np.linalg.norm(np.gradient(rays, axis=0), axis=-1)
+            cached = rays.reshape(-1, 3), np.maximum(du, dv).reshape(-1)
             if len(self._ray_cache) > 8:
                 self._ray_cache.clear()
-            self._ray_cache[camera] = rays
-        return rays
+            self._ray_cache[camera] = cached
+        return cached
 
-    def render(self, camera: PinholeCamera, T_world_camera: np.ndarray) -> RenderResult:
-        """Render the view of ``camera`` at pose ``T_world_camera`` (4, 4); DataError for a bad pose."""
+    def render(self, camera: PinholeCamera | FisheyeCamera, T_world_camera: np.ndarray) -> RenderResult:
+        """Render the view of ``camera`` at pose ``T_world_camera`` (4, 4); DataError for a bad pose.
+
+        A lens (pinhole ``dist`` or a fisheye model) bends the pixel rays: each pixel centre sees
+        along the ray that the camera model projects onto it (see :func:`pixel_rays`).
+        """
         T = check_pose(T_world_camera)
         H, W = camera.height, camera.width
-        rays_c = self._camera_rays(camera)  # [N, 3] unit, camera frame
+        rays_c, pixel_angle = self._camera_rays(camera)  # [N, 3] unit, camera frame; [N] rad
         R, t0 = T[:3, :3], T[:3, 3]
         dirs = rows_times(rays_c, R.T)
         origins = np.broadcast_to(t0, dirs.shape)
@@ -254,7 +295,8 @@ class Renderer:
             obj_mask[hit] = self._obj_target[obj]
             spec[hit] = self._obj_specular[obj]
             normals_w[hit] = ns
-            c = self._shade(p, ns, f)
+            footprint = tt * pixel_angle[hit] / np.maximum(cos_inc[hit], 0.05)
+            c = self._shade(p, ns, f, footprint)
             sp = self._obj_specular[obj]
             if np.any(sp):
                 c[sp], mirror_depth_sp = self._reflect(p[sp], d[sp], ns[sp], tt[sp])

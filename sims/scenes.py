@@ -15,19 +15,23 @@ Built-in scenes (:data:`SCENE_BUILDERS`):
   ``table``       bunny plus a ridged vase, as in the paper's table scene
   ``mirror-like`` a mirror-finished ovoid (``specular``: the depth sensor sees the reflection)
   ``procedural``  1-3 smooth blobs, boxes and tori drawn from the seed
+  ``calib``       a printed ChArUco board lying on the table (``sim.board``; see ``calib_scene.py``)
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 import numpy as np
 
 from nbs_edge.errors import ConfigError
 from nbs_edge.sims import meshes
 from nbs_edge.sims.assets import bunny_mesh
+
+if TYPE_CHECKING:
+    from nbs_edge.sims.calib_scene import BoardPlacement
 
 TextureKind = Literal["solid", "checker", "stripes", "noise", "wood"]
 
@@ -45,8 +49,8 @@ class Texture:
     scale: float = 0.1
     seed: int = 0
 
-    def evaluate(self, points: np.ndarray) -> np.ndarray:
-        """Albedo (N, 3) float in [0, 1] at world points (N, 3)."""
+    def evaluate(self, points: np.ndarray, footprint_m: np.ndarray | None = None) -> np.ndarray:
+        """Albedo (N, 3) float in [0, 1] at world points (N, 3) (procedural: the pixel footprint is unused)."""
         pal = np.asarray(self.colors, dtype=np.float64)
         p = np.asarray(points, dtype=np.float64) / self.scale
         if self.kind == "solid" or len(pal) == 1:
@@ -69,6 +73,12 @@ class Texture:
         return pal[i0] * (1 - w) + pal[i0 + 1] * w
 
 
+class AlbedoTexture(Protocol):
+    def evaluate(self, points: np.ndarray, footprint_m: np.ndarray | None = None) -> np.ndarray:
+        """Albedo (N, 3) in [0, 1] at world points (N, 3); ``footprint_m`` (N,) pixel size at each hit (m)."""
+        ...
+
+
 @dataclass
 class SceneObject:
     """One mesh of the world: vertices (V, 3) base frame, faces (F, 3), its texture and id."""
@@ -77,7 +87,7 @@ class SceneObject:
     instance_id: int
     vertices: np.ndarray
     faces: np.ndarray
-    texture: Texture
+    texture: AlbedoTexture
     is_target: bool = False  # part of the object of interest (ground-truth object mask)
     specular: bool = False  # mirror-like: the depth sensor reports the reflected scene
     smooth_shading: bool = True  # interpolate vertex normals (False for flat boxes and walls)
@@ -95,6 +105,7 @@ class Scene:
     light_dir: np.ndarray = field(default_factory=lambda: np.array([0.3, -0.4, 1.0]) / np.linalg.norm([0.3, -0.4, 1.0]))
     ambient: float = 0.45
     meta: dict[str, str] = field(default_factory=dict)
+    board: BoardPlacement | None = None  # the ChArUco board of the ``calib`` scene (its truth)
 
     @property
     def target_ids(self) -> list[int]:
@@ -224,11 +235,32 @@ def _scene_procedural(seed: int, center: np.ndarray, table_z: float) -> Scene:
     return Scene("procedural", seed, [*cell_objects(seed, table_z), *objs], center, table_z)
 
 
+def _scene_calib(seed: int, center: np.ndarray, table_z: float, board: Any = None) -> Scene:
+    """``board``: a ``SimBoardConfig`` (default board when None). The board lies centred at the object centre."""
+    from nbs_edge.calibration.board import BoardSpec
+    from nbs_edge.sims.calib_scene import BOARD_NAME, place_board
+
+    if board is None:
+        spec, xy, yaw, texels = BoardSpec(), None, 0.0, 64
+    else:
+        spec = BoardSpec(board.squares_x, board.squares_y, board.square_m, board.marker_m, board.dictionary,
+                         "sim.board")
+        xy, yaw, texels = board.center_xy, np.deg2rad(board.yaw_deg), board.texels_per_square
+    xy = (float(center[0]), float(center[1])) if xy is None else (float(xy[0]), float(xy[1]))
+    placed = place_board(spec, xy, table_z, yaw, texels)
+    plate = SceneObject(BOARD_NAME, FIRST_OBJECT_ID, placed.vertices, placed.faces, placed.texture, is_target=True,
+                        smooth_shading=False)
+    board_center = placed.T_base_board[:3, 3] + placed.T_base_board[:3, :2] @ np.asarray(spec.size_m) / 2
+    return Scene("calib", seed, [*cell_objects(seed, table_z), plate], board_center, table_z,
+                 meta={"board": spec.to_toml()}, board=placed)
+
+
 SCENE_BUILDERS: dict[str, Callable[[int, np.ndarray, float], Scene]] = {
     "bunny": _scene_bunny,
     "table": _scene_table,
     "mirror-like": _scene_mirror,
     "procedural": _scene_procedural,
+    "calib": _scene_calib,
 }
 
 
@@ -237,18 +269,23 @@ def known_scenes() -> list[str]:
 
 
 def build_scene(name: str, seed: int = 0, object_center: tuple[float, float, float] = (0.5, 0.0, 0.06),
-                table_height: float = 0.0) -> Scene:
-    """The built-in scene ``name``; ConfigError listing the known names for an unknown one."""
+                table_height: float = 0.0, board: Any = None) -> Scene:
+    """The built-in scene ``name``; ConfigError listing the known names for an unknown one.
+    ``board`` (a ``SimBoardConfig``) lays out the ``calib`` scene's board (default board when None)."""
     builder = SCENE_BUILDERS.get(name)
     if builder is None:
         raise ConfigError(f"scene.name: unknown scene '{name}'; known scenes: {', '.join(known_scenes())}")
     center = np.asarray(object_center, dtype=np.float64)
     if center.shape != (3,) or not np.all(np.isfinite(center)):
         raise ConfigError(f"scene.object_center: expected 3 finite numbers, got {object_center!r}")
+    if name == "calib" and board is not None:
+        return _scene_calib(int(seed), center, float(table_height), board)
     return builder(int(seed), center, float(table_height))
 
 
 def scene_from_config(cfg: object) -> Scene:
-    """The scene that ``cfg.scene`` names (``cfg``: NbsConfig), table at ``cfg.planning.table_height_m``."""
+    """The scene that ``cfg.scene`` names (``cfg``: NbsConfig), table at ``cfg.planning.table_height_m``;
+    the ``calib`` scene's board is ``cfg.sim.board``."""
     sc = cfg.scene  # type: ignore[attr-defined]
-    return build_scene(sc.name, sc.seed, sc.object_center, cfg.planning.table_height_m)  # type: ignore[attr-defined]
+    return build_scene(sc.name, sc.seed, sc.object_center, cfg.planning.table_height_m,  # type: ignore[attr-defined]
+                       cfg.sim.board)  # type: ignore[attr-defined]

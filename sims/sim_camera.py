@@ -5,10 +5,15 @@ While connected it streams at ``camera.fps``: each frame is rendered at the true
 passed through the RGB-D sensor model, and published with the *reported* (noisy) pose.
 Ground truth for frame ``seq`` (exact colour/depth/instances/object mask and the true pose):
 :meth:`SimCamera.ground_truth` (the last ``GT_HISTORY`` frames are kept).
+
+Like the real drivers, the twin reports the intrinsics of ``camera.intrinsics_file`` when the
+config names one (refused when written for another serial; the twin's serial is ``camera.serial``
+or ``sim-<id>``), else its true lens (its "factory calibration").
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 from nbs_edge.config import NbsConfig
@@ -27,18 +32,30 @@ class SimCamera(SimStreamDevice[RgbdFrame, SimView]):
     history = GT_HISTORY
     no_truth_message = "no frame rendered yet"
 
-    def __init__(self, world: SimWorld, device_id: str = "camera0", fps: float = 30.0) -> None:
+    def __init__(self, world: SimWorld, device_id: str = "camera0", fps: float = 30.0, serial: str | None = None,
+                 intrinsics_file: str | None = None) -> None:
         super().__init__(device_id, fps)
         self.world = world
+        self.serial = serial or f"sim-{device_id}"
+        self._reported: PinholeCamera | None = None
+        if intrinsics_file:
+            from nbs_edge.calibration.files import intrinsics_for_camera
+
+            cam = world.camera
+            self._reported = intrinsics_for_camera(intrinsics_file, self.serial, cam.width, cam.height,
+                                                   f"sim camera '{device_id}'")
 
     @classmethod
     def from_config(cls, cfg: NbsConfig, context: dict[str, Any]) -> SimCamera:
-        return cls(SimWorld.shared(cfg, context), cfg.camera.id, cfg.camera.fps)
+        return cls(SimWorld.shared(cfg, context), cfg.camera.id, cfg.camera.fps, cfg.camera.serial,
+                   cfg.camera.intrinsics_file)
 
     @property
     def intrinsics(self) -> PinholeCamera:
-        return self.world.camera
+        return self._reported or self.world.camera
 
     def _produce(self, seq: int) -> tuple[RgbdFrame, SimView]:
         view = self.world.camera_view(seq, None, self.device_id)
+        if self._reported is not None:
+            return replace(view.frame, intrinsics=self._reported), view
         return view.frame, view

@@ -3,12 +3,16 @@
 It holds the scene, its renderer and the sensor models, and the arm's current TCP pose (the
 SimArm writes it, the SimCamera and SimTactile render from it). Frames are deterministic: the
 noise of frame ``seq`` is drawn from ``(scene.seed, seq)``, so a capture can be reproduced live.
+
+Calibration twins: the camera renders from the *true* hand-eye ``sim.T_tcp_camera_true`` (default:
+the nominal ``hand_eye.T_tcp_camera``) through a lens with ``sim.camera_distortion``, while frames
+report the pose the runtime believes (arm pose times the nominal hand-eye, plus pose noise).
 """
 
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -49,8 +53,11 @@ class SimView:
 
 
 def sim_intrinsics(cfg: NbsConfig) -> PinholeCamera:
-    """The sim camera: cfg.camera.width x height, horizontal FOV cfg.sim.camera_fov_deg, centred."""
-    return PinholeCamera.from_fov(cfg.camera.width, cfg.camera.height, cfg.sim.camera_fov_deg)
+    """The sim camera: cfg.camera.width x height, horizontal FOV cfg.sim.camera_fov_deg, centred,
+    lens distortion cfg.sim.camera_distortion."""
+    cam = PinholeCamera.from_fov(cfg.camera.width, cfg.camera.height, cfg.sim.camera_fov_deg)
+    return replace(cam, dist=tuple(float(d) for d in cfg.sim.camera_distortion)) if cfg.sim.camera_distortion \
+        else cam
 
 
 def start_camera_pose(scene: Scene, radius: float = 0.4, polar_deg: float = 30.0) -> np.ndarray:
@@ -74,7 +81,12 @@ class SimWorld:
         self.masks = SimMaskGenerator(cfg.sim.masks)
         self.tactile = SimTactileModel(cfg.sim.tactile)
         self.camera = sim_intrinsics(cfg)
-        self.T_tcp_camera = np.asarray(cfg.hand_eye.T_tcp_camera, dtype=np.float64)
+        self.T_tcp_camera_nominal = np.asarray(cfg.hand_eye.T_tcp_camera, dtype=np.float64)  # what the runtime believes
+        self.T_tcp_camera = self.T_tcp_camera_nominal if cfg.sim.T_tcp_camera_true is None else \
+            np.asarray(cfg.sim.T_tcp_camera_true, dtype=np.float64)  # what the sim renders from
+        # reported = true @ inv(true) @ nominal: the camera pose the runtime computes from the arm's pose
+        self._true_to_nominal = None if cfg.sim.T_tcp_camera_true is None else \
+            inverse(self.T_tcp_camera) @ self.T_tcp_camera_nominal
         self.T_tcp_sensor = check_pose(np.asarray(cfg.sim.tactile.T_tcp_sensor, dtype=np.float64),
                                        "sim.tactile.T_tcp_sensor")
         self._lock = threading.RLock()
@@ -104,7 +116,7 @@ class SimWorld:
 
     @property
     def T_base_camera(self) -> np.ndarray:
-        """True camera pose = T_base_tcp @ hand_eye.T_tcp_camera."""
+        """True camera pose = T_base_tcp @ (sim.T_tcp_camera_true or hand_eye.T_tcp_camera)."""
         return self.T_base_tcp @ self.T_tcp_camera
 
     @property
@@ -136,10 +148,29 @@ class SimWorld:
         rng = self.frame_rng(seq)
         color = self.rgbd.measure_color(truth, rng)
         depth = self.rgbd.measure_depth(truth, rng)
-        T_reported = self.pose_noise.perturb(T_true, rng)
+        T_believed = T_true if self._true_to_nominal is None else T_true @ self._true_to_nominal
+        T_reported = self.pose_noise.perturb(T_believed, rng)
         prov = provenance or Provenance.now(device_id, int(seq))
         frame = RgbdFrame(color, depth, self.camera, prov, T_reported)
         return SimView(frame, truth, T_true.copy(), ViewTruth.from_render(truth, view_seed(self.scene.seed, seq)))
+
+    def calibration_truth(self) -> dict[str, Any]:
+        """What the calibration twins know exactly: true lens, true hand-eye, board pose, tactile gel circle."""
+        cam, fe = self.camera, self.tactile.camera
+        truth: dict[str, Any] = {
+            "intrinsics": {"width": cam.width, "height": cam.height, "fx": cam.fx, "fy": cam.fy, "cx": cam.cx,
+                           "cy": cam.cy, "dist": list(cam.dist)},
+            "T_tcp_camera": self.T_tcp_camera.tolist(), "T_tcp_camera_nominal": self.T_tcp_camera_nominal.tolist(),
+            "T_tcp_tactile": self.T_tcp_sensor.tolist(),
+            # the gel is the image disc of rays below 90 degrees from the fisheye axis
+            "tactile": {"center_px": [fe.cx, fe.cy], "radius_px": float(fe.fx * fe._theta_d(np.pi / 2)),
+                        "image_size": [fe.width, fe.height],
+                        "fisheye": {"fx": fe.fx, "fy": fe.fy, "cx": fe.cx, "cy": fe.cy, "k": list(fe.k)}},
+        }
+        if self.scene.board is not None:
+            truth["T_base_board"] = self.scene.board.T_base_board.tolist()
+            truth["board"] = self.scene.board.spec.to_dict()
+        return truth
 
     def touch(self, T_base_sensor: np.ndarray | None = None) -> TactileReading:
         """The tactile reading at the gel pose (default: the arm's current one)."""

@@ -19,6 +19,7 @@ _GROUPS: list[tuple[str, str | None]] = [
     ("nbs_edge.cli.sim_cmd", "sim"),
     ("nbs_edge.cli.plan_cmd", "plan"),
     ("nbs_edge.cli.run_cmd", None),
+    ("nbs_edge.cli.calibrate_cmd", "calibrate"),
 ]
 
 
