@@ -2,7 +2,8 @@
 
 Colour and stereo depth aligned to colour at ``camera.width x camera.height`` and ``camera.fps``,
 paired by a Sync node on the device; depth float32 metres (0 = none); intrinsics from the
-device calibration (or ``camera.calibration_file``) for the output size; provenance
+device calibration (or ``camera.calibration_file``) for the output size, or, preferred over both,
+``camera.intrinsics_file`` (``nbs-edge calibrate intrinsics``; refused for another serial); provenance
 ``t_device_ns`` = colour frame device timestamp, ``t_host_ns`` = monotonic arrival time.
 The device is chosen by ``camera.serial``. A worker thread owns every blocking depthai call; a
 USB drop closes the session and reopens it with exponential back-off, and vendor exceptions
@@ -18,6 +19,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from nbs_edge.drivers.calibration_file import camera_intrinsics_file, check_intrinsics_serial
 from nbs_edge.drivers.oakd_calibration import (
     color_intrinsics,
     intrinsics_from_frame,
@@ -109,14 +111,18 @@ class OakDCamera(SessionCamera):
     vendor = "OAK-D"
 
     def __init__(self, device_id: str, plan: OakDPlan, serial: str | None = None,
-                 calibration_file: str | None = None, session_factory: SessionFactory | None = None) -> None:
+                 calibration_file: str | None = None, session_factory: SessionFactory | None = None,
+                 intrinsics_file: str | None = None) -> None:
         o = plan.options
         super().__init__(device_id, o.frame_timeout_s, (o.reconnect_initial_s, o.reconnect_max_s))
         self.plan = plan
         self.serial = serial
+        self.intrinsics_file = intrinsics_file
         self._factory: SessionFactory = session_factory or DeviceSession
         self._file_calibration = load_calibration(calibration_file) if calibration_file else None
-        if self._file_calibration is not None:
+        if intrinsics_file:
+            check_intrinsics_serial(intrinsics_file, serial, f"OAK-D '{device_id}'")
+        elif self._file_calibration is not None:
             self._intrinsics = self._intrinsics_from(self._file_calibration, str(calibration_file))
         self._device_intrinsics_checked = False
         self.dropped_unsynced = 0
@@ -124,7 +130,7 @@ class OakDCamera(SessionCamera):
     @classmethod
     def from_config(cls, cfg: Any, context: dict[str, Any]) -> OakDCamera:
         cam = cfg.camera
-        return cls(cam.id, plan_pipeline(cam), cam.serial, cam.calibration_file)
+        return cls(cam.id, plan_pipeline(cam), cam.serial, cam.calibration_file, intrinsics_file=cam.intrinsics_file)
 
     @classmethod
     def probe(cls) -> ProbeResult:
@@ -143,12 +149,16 @@ class OakDCamera(SessionCamera):
 
     def _open_session(self) -> OakDSession:
         session = self._factory(self.plan, self.serial)
-        if self._file_calibration is None:
-            try:
+        try:
+            if self.intrinsics_file:
+                self._intrinsics = camera_intrinsics_file(self.intrinsics_file, session.serial, self.plan.width,
+                                                          self.plan.height, f"OAK-D '{session.serial}'")
+            elif self._file_calibration is None:
                 self._intrinsics = self._intrinsics_from(session.calibration, f"OAK-D '{session.serial}' eeprom")
-            except DataError:
-                session.close()
-                raise
+        except DataError:
+            session.close()
+            raise
+        self.serial = self.serial or session.serial
         return session
 
     def _convert(self, group: Any) -> tuple[np.ndarray, np.ndarray, int | None] | None:
@@ -165,7 +175,7 @@ class OakDCamera(SessionCamera):
         self._device_intrinsics_checked = True
         dev = intrinsics_from_frame(color_frame, self.plan.width, self.plan.height)
         cur = self._intrinsics
-        if dev is None or cur is None or self._file_calibration is not None:
+        if dev is None or cur is None or self._file_calibration is not None or self.intrinsics_file:
             return
         if abs(dev.fx - cur.fx) > 1e-3 * cur.fx or abs(dev.cx - cur.cx) > 0.5 or abs(dev.cy - cur.cy) > 0.5:
             log.info("camera %s: using the frame's intrinsics %s (calibration gave %s)", self.device_id,

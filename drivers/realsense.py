@@ -2,7 +2,8 @@
 
 Colour (rgb8) and depth (z16) at ``camera.width x camera.height`` and ``camera.fps``; depth is
 aligned to colour by ``rs.align`` and scaled by the device's depth scale to float32 metres
-(0 = none); intrinsics come from the colour stream profile. pyrealsense2 needs the system libusb
+(0 = none); intrinsics come from the colour stream profile, or, preferred, from
+``camera.intrinsics_file`` (``nbs-edge calibrate intrinsics``; refused for another serial). pyrealsense2 needs the system libusb
 (``libusb-1.0.so.0``): when it is missing the driver says so (DeviceUnavailableError), and a
 missing package names the extra (MissingExtraError). Blocking SDK calls and reconnects are the
 shared :class:`~nbs_edge.drivers.session_camera.SessionCamera` worker's.
@@ -19,6 +20,7 @@ import numpy as np
 from pydantic import Field
 
 from nbs_edge.config import CameraConfig, Section, validate_options
+from nbs_edge.drivers.calibration_file import camera_intrinsics_file, check_intrinsics_serial
 from nbs_edge.drivers.session_camera import CameraSession, SessionCamera
 from nbs_edge.errors import ConfigError, DataError, DeviceInitError, DeviceUnavailableError, MissingExtraError
 from nbs_edge.geometry import PinholeCamera
@@ -152,11 +154,14 @@ class RealSenseCamera(SessionCamera):
     vendor = "RealSense"
 
     def __init__(self, device_id: str, plan: RealSensePlan, serial: str | None = None,
-                 session_factory: SessionFactory | None = None) -> None:
+                 session_factory: SessionFactory | None = None, intrinsics_file: str | None = None) -> None:
         o = plan.options
         super().__init__(device_id, o.frame_timeout_s, (o.reconnect_initial_s, o.reconnect_max_s))
         self.plan = plan
         self.serial = serial
+        self.intrinsics_file = intrinsics_file
+        if intrinsics_file:
+            check_intrinsics_serial(intrinsics_file, serial, f"RealSense '{device_id}'")
         self._factory: SessionFactory = session_factory or RealSenseSession
         self._align: Any = None
         self._depth_scale = 0.0
@@ -164,7 +169,7 @@ class RealSenseCamera(SessionCamera):
     @classmethod
     def from_config(cls, cfg: Any, context: dict[str, Any]) -> RealSenseCamera:
         cam = cfg.camera
-        return cls(cam.id, plan_streams(cam), cam.serial)
+        return cls(cam.id, plan_streams(cam), cam.serial, intrinsics_file=cam.intrinsics_file)
 
     @classmethod
     def probe(cls) -> ProbeResult:
@@ -185,9 +190,13 @@ class RealSenseCamera(SessionCamera):
                                 f"configured {self.plan.width}x{self.plan.height}")
             if not session.depth_scale > 0:
                 raise DataError(f"RealSense '{session.serial}': invalid depth scale {session.depth_scale}")
+            if self.intrinsics_file:
+                cam = camera_intrinsics_file(self.intrinsics_file, session.serial, self.plan.width, self.plan.height,
+                                             f"RealSense '{session.serial}'")
         except DataError:
             session.close()
             raise
+        self.serial = self.serial or session.serial
         self._intrinsics = cam
         self._align = session.align
         self._depth_scale = session.depth_scale

@@ -239,7 +239,8 @@ class Renderer:
         albedo = np.zeros((len(points), 3))
         for k in np.unique(obj):
             sel = obj == k
-            albedo[sel] = self.objects[k].texture.evaluate(points[sel], None if footprint is None else footprint[sel])
+            fp = None if footprint is None else footprint[sel]
+            albedo[sel] = self.objects[k].texture.evaluate(points[sel], fp)
         lam = np.clip(rows_times(normals, self.scene.light_dir[:, None])[:, 0], 0.0, 1.0)
         a = self.scene.ambient
         return albedo * (a + (1 - a) * lam)[:, None]

@@ -35,7 +35,7 @@ class PoseSetOptions:
     roll_deg: float = 35.0  # max |roll| about the optical axis
     aim_jitter_m: float = 0.03  # aim point offset from the board centre (in the table plane)
     min_board_visible: float = 1.0  # fraction of the board's corners inside the image
-    candidates: int = 160
+    candidates: int = 100
     seed: int = 0
 
     @classmethod
@@ -46,7 +46,7 @@ class PoseSetOptions:
     def intrinsics(cls, n: int = 16, seed: int = 0) -> PoseSetOptions:
         """Views that put the board over the whole image (corners included) at steeper tilts."""
         return cls(n=n, radius_m=(0.30, 0.5), polar_deg=(5.0, 42.0), roll_deg=45.0, aim_jitter_m=0.09,
-                   min_board_visible=0.55, candidates=240, seed=seed)
+                   min_board_visible=0.55, candidates=120, seed=seed)
 
 
 @dataclass(frozen=True, eq=False)
