@@ -144,6 +144,8 @@ def pixel_rays(camera: PinholeCamera | FisheyeCamera, tolerance_px: float = 1e-6
     h = 1e-7
     for _ in range(8):
         f0 = camera.distort_normalized(xy) - target
+        if np.abs(f0).max() < 1e-13:
+            break
         jx = (camera.distort_normalized(xy + [h, 0.0]) - camera.distort_normalized(xy - [h, 0.0])) / (2 * h)
         jy = (camera.distort_normalized(xy + [0.0, h]) - camera.distort_normalized(xy - [0.0, h])) / (2 * h)
         det = jx[:, 0] * jy[:, 1] - jy[:, 0] * jx[:, 1]

@@ -206,11 +206,12 @@ async def plan_around_board(rig: Any, cfg: Any, spec: BoardSpec, opts: PoseSetOp
 
 async def handheld_views(camera: Any, detector: BoardDetector, n: int, interval_s: float = 1.0,
                          timeout_s: float = 300.0, min_new_cells: int = 2,
-                         on_view: Callable[[str, BoardView | SkippedView, int], None] | None = None,
+                         on_view: Callable[[str, BoardView | SkippedView, int, float], None] | None = None,
                          ) -> list[tuple[str, np.ndarray]]:
     """Frames (name, RGB) while the board is moved in front of the camera: one every ``interval_s`` that
     shows the board over at least ``min_new_cells`` image cells not covered yet (8 x 6 grid), until ``n``
-    are kept or ``timeout_s`` passes. ``on_view(name, detection, kept)`` reports every frame looked at."""
+    are kept or ``timeout_s`` passes. ``on_view(name, detection, kept, coverage)`` reports every frame
+    looked at, with the fraction of image cells covered so far."""
     kept: list[tuple[str, np.ndarray]] = []
     covered = np.zeros((6, 8), bool)
     t_end = time.monotonic() + timeout_s
@@ -230,7 +231,7 @@ async def handheld_views(camera: Any, detector: BoardDetector, n: int, interval_
                 kept.append((name, frame.color))
                 covered |= cells
         if on_view is not None:
-            on_view(name, det, len(kept))
+            on_view(name, det, len(kept), float(covered.mean()))
         await asyncio.sleep(interval_s)
     return kept
 

@@ -180,7 +180,7 @@ def board_cmd(
 
 
 def _intrinsics_views(cfg: NbsConfig, spec: Any, source: Path | None, n_views: int, handheld: bool, seed: int,
-                      ) -> tuple[list[tuple[str, np.ndarray]], list[Any], str | None, dict[str, Any] | None]:
+                      timeout_s: float = 300.0) -> tuple[list[tuple[str, np.ndarray]], list[Any], str | None, dict[str, Any] | None]:
     """(named images, unreadable/failed views, camera serial, truth) from the recording or the rig."""
     from nbs_edge.calibration import sources
 
@@ -199,11 +199,13 @@ def _intrinsics_views(cfg: NbsConfig, spec: Any, source: Path | None, n_views: i
                 with _progress() as progress:
                     task = progress.add_task("views", total=n_views)
 
-                    def on_view(name: str, det: Any, kept: int) -> None:
+                    def on_view(name: str, det: Any, kept: int, coverage: float) -> None:
                         seen = f"{det.n} corners" if hasattr(det, "n") else det.reason
-                        progress.update(task, completed=kept, description=f"{name}: {seen}")
+                        progress.update(task, completed=kept,
+                                        description=f"{name}: {seen}, image covered {coverage:.0%}")
 
-                    images = await handheld_views(rig.camera, BoardDetector(spec), n_views, on_view=on_view)
+                    images = await handheld_views(rig.camera, BoardDetector(spec), n_views, timeout_s=timeout_s,
+                                                  on_view=on_view)
                 failed: list[Any] = []
             else:
                 caps, failed = await _collect_pose_views(rig, cfg, spec, PoseSetOptions.intrinsics(n_views, seed),
@@ -225,6 +227,7 @@ def intrinsics_cmd(
     terms: str = typer.Option("k1k2p1p2", "--terms", help="pinhole distortion: k1k2p1p2, k3 or rational"),
     views: int = typer.Option(16, "--views", min=1, help="live: views to take"),
     handheld: bool = typer.Option(False, "--handheld", help="live: the board is moved by hand (the arm stays)"),
+    timeout_s: float = typer.Option(300.0, "--timeout", help="--handheld: give up after this many seconds"),
     serial: str | None = typer.Option(None, "--serial", help="camera serial for the file (default: the device's)"),
     min_views: int = typer.Option(6, "--min-views", min=3, help="fail with fewer usable views"),
     max_rms: float = typer.Option(1.0, "--max-rms", help="refuse to write above this RMS (px)"),
@@ -242,7 +245,8 @@ def intrinsics_cmd(
     try:
         cfg = _config(config, mock)
         spec = _board(board, cfg, mock)
-        images, failed, device_serial, truth = _intrinsics_views(cfg, spec, source, views, handheld, seed)
+        images, failed, device_serial, truth = _intrinsics_views(cfg, spec, source, views, handheld, seed,
+                                                                 timeout_s)
         serial = serial or device_serial
         if not serial:
             raise ConfigError("the intrinsics file names the camera serial: give --serial or camera.serial")

@@ -3,6 +3,7 @@ ending in a clear error with nothing written."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import cv2
@@ -119,3 +120,23 @@ def test_tactile_tool_writes_the_cad_transform_beside_the_camera(tmp_path):
     assert res.exit_code == 2 and "--cad" in res.stderr and not (tmp_path / "x.json").exists()
     res, _ = calibrate("hand-eye", "--tool", "tactile", "--cad", "1 2 3", "--out", tmp_path / "x.json")
     assert res.exit_code == 2 and "7" in res.stderr
+
+
+def test_check_passes_the_true_lens_and_fails_a_wrong_one(folder, tmp_path):
+    from nbs_edge.calibration import files
+
+    d, board, truth = folder
+    good = files.atomic_write_json(tmp_path / "good.json", files.intrinsics_dict("X", truth, 0.0, 0))
+    res, chk = calibrate("check", "--from", d, "--board", board, "--intrinsics", good, "--threshold", "0.5",
+                         "--json")
+    assert res.exit_code == 0, res.output
+    assert chk["passed"] and len(chk["views"]) == 14 and chk["worst_px"] < 0.5
+    assert sorted(chk["skipped"]) == ["broken.png", "empty-table.jpg"]
+    # 4 % off in focal length and without the lens terms: the same views fail
+    wrong = dataclasses.replace(truth, fx=truth.fx * 1.04, fy=truth.fy * 1.04, dist=())
+    bad = files.atomic_write_json(tmp_path / "bad.json", files.intrinsics_dict("X", wrong, 0.0, 0))
+    res, chk = calibrate("check", "--from", d, "--board", board, "--intrinsics", bad, "--threshold", "0.5",
+                         "--json")
+    assert res.exit_code == 1 and not chk["passed"] and chk["worst_px"] > 0.5 and chk["failing"]
+    res, _ = calibrate("check", "--from", d, "--board", board)
+    assert res.exit_code == 2 and "--intrinsics" in res.stderr

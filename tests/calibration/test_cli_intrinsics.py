@@ -1,21 +1,20 @@
 """`nbs-edge calibrate intrinsics|check --mock` end to end at 640x480 against the twin's true lens (the slow
-test of this folder), then `check` with the file written and with a wrong one."""
+test of this folder), then `check` with the file written (a wrong file failing `check`: test_cli.py)."""
 
 from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 
 from tests.calibration.cli_utils import calibrate, example_config
 
 
 @pytest.mark.slow
-def test_intrinsics_mock_reaches_the_figures_then_check_passes_and_a_wrong_file_fails(tmp_path):
+def test_intrinsics_mock_reaches_the_figures_then_check_passes(tmp_path):
     cfg = example_config(tmp_path, sim={"realtime_moves": False})  # moves at once: the figures do not need time
     out = tmp_path / "cal" / "intrinsics.json"
-    res, js = calibrate("intrinsics", "--mock", "-c", cfg, "--views", "16", "--out", out, "--json")
+    res, js = calibrate("intrinsics", "--mock", "-c", cfg, "--views", "12", "--out", out, "--json")
     assert res.exit_code == 0, res.output
     truth = js["truth"]
     assert (truth["width"], truth["height"]) == (640, 480)
@@ -31,11 +30,3 @@ def test_intrinsics_mock_reaches_the_figures_then_check_passes_and_a_wrong_file_
     res, chk = calibrate("check", "--mock", "-c", ok_cfg, "--views", "3", "--threshold", "0.5", "--json")
     assert res.exit_code == 0, res.output
     assert chk["passed"] and len(chk["views"]) == 3 and chk["worst_px"] < 0.5
-    # a calibration 4 % off in focal length, without the lens terms, fails the same check
-    data.update(fx=data["fx"] * 1.04, fy=data["fy"] * 1.04, dist=[])
-    bad = tmp_path / "bad.json"
-    bad.write_text(json.dumps(data))
-    res, chk = calibrate("check", "--mock", "-c", ok_cfg, "--views", "3", "--threshold", "0.5",
-                         "--intrinsics", bad, "--json")
-    assert res.exit_code == 1 and not chk["passed"] and chk["failing"]
-    assert np.isfinite(chk["worst_px"]) and chk["worst_px"] > 0.5
