@@ -133,14 +133,19 @@ def detect_views(views: Iterable[tuple[str, np.ndarray]], spec: BoardSpec, min_c
         if isinstance(r, SkippedView) and not len(r.marker_ids) and len(blank) < 3 and image.dtype == np.uint8:
             blank.append((name, image))
     if check:
-        marker_views = [(v.name, v.marker_corners, v.marker_ids) for v in [*found, *skipped] if len(v.marker_ids)]
+        marker_views = [(v.name, v.marker_corners, v.marker_ids, isinstance(v, BoardView))
+                        for v in [*found, *skipped] if len(v.marker_ids)]
         check_spec(det, marker_views, blank)
     return Detections(found, skipped)
 
 
-def check_spec(det: BoardDetector, marker_views: list[tuple[str, list[np.ndarray], np.ndarray]],
+def check_spec(det: BoardDetector, marker_views: list[tuple[str, list[np.ndarray], np.ndarray, bool]],
                blank_images: list[tuple[str, np.ndarray]]) -> None:
-    """BoardMismatchError (naming the spec) when the markers seen contradict it (see the module docstring)."""
+    """BoardMismatchError (naming the spec) when the markers seen contradict it (see the module docstring).
+
+    ``marker_views``: (view, marker corners, marker ids, whether the board was found there). Marker ids
+    the board does not have count against the spec only in views where the board was not found (beside a
+    found board they are other markers lying around)."""
     spec = det.spec
     label = f"board spec {spec.source} ({spec.squares_x}x{spec.squares_y}, {spec.dictionary}, square " \
             f"{spec.square_m * 1000:g} mm, marker {spec.marker_m * 1000:g} mm)"
@@ -150,13 +155,15 @@ def check_spec(det: BoardDetector, marker_views: list[tuple[str, list[np.ndarray
             raise BoardMismatchError(f"{label}: no {spec.dictionary} markers in any view, but {other[0]} finds "
                                      f"{other[1]} markers in {other[2]}: the spec does not match the board")
         return
-    for name, _, ids in marker_views:
+    for name, _, ids, found in marker_views:
         extra = sorted(set(int(i) for i in ids) - det.board_ids)
-        if extra:
+        if extra and not found:
             raise BoardMismatchError(f"{label}: view {name} shows marker ids {extra}, which the spec's board "
                                      f"(ids {min(det.board_ids)}..{max(det.board_ids)}) does not have")
     layout_bad, size_err = [], []
-    for name, corners, ids in marker_views:
+    for name, corners, all_ids, _ in marker_views:
+        own = np.array([int(i) in det.board_ids for i in all_ids], bool)
+        ids, corners = all_ids[own], [c for c, k in zip(corners, own, strict=True) if k]
         if len(ids) < 6:
             continue
         inliers, ratio = _layout_fit(det, corners, ids)
@@ -164,7 +171,7 @@ def check_spec(det: BoardDetector, marker_views: list[tuple[str, list[np.ndarray
             layout_bad.append(f"{name} ({inliers:.0%} of {len(ids)} markers where the spec puts them)")
         elif ratio is not None:
             size_err.append(ratio)
-    tested = sum(1 for _, _, ids in marker_views if len(ids) >= 6)
+    tested = sum(1 for _, _, ids, _ in marker_views if sum(int(i) in det.board_ids for i in ids) >= 6)
     if tested and len(layout_bad) * 2 > tested:
         raise BoardMismatchError(f"{label}: the markers do not follow the spec's {spec.squares_x}x{spec.squares_y} "
                                  f"layout in {', '.join(layout_bad[:5])}")

@@ -3,7 +3,8 @@
 - image folder: every ``*.png``, ``*.jpg``, ``*.jpeg`` (any case), sorted by name, as RGB; a file
   that does not decode is a skipped view named by its file name;
 - MCAP: the colour frames of one camera (``SessionReader.rgbd_frames``), named ``frame-<seq>``, and
-  for hand-eye each frame paired with the arm state recorded last before it (at most ``max_gap_s``).
+  for hand-eye each frame paired with the arm state recorded last before it (at most ``max_gap_s``
+  earlier, and the arm idle, not moving).
 """
 
 from __future__ import annotations
@@ -84,25 +85,31 @@ class RecordedPose:
     intrinsics: PinholeCamera
 
 
-def mcap_pose_pairs(path: str | Path, camera_id: str, arm_id: str, max_gap_s: float = 0.5) -> list[RecordedPose]:
-    """Each colour frame with the arm's pose recorded last before it (hand-eye ``--from``)."""
+def mcap_pose_pairs(path: str | Path, camera_id: str, arm_id: str,
+                    max_gap_s: float = 5.0) -> tuple[list[RecordedPose], list[SkippedView]]:
+    """Each colour frame with the arm's pose recorded last before it (hand-eye ``--from``), and the frames
+    skipped: no arm state within ``max_gap_s`` before, or that state says the arm was moving."""
+    from nbs_edge.hal.readings import ArmMode
+
     with _reader(path) as r:
-        states = [(s.provenance.t_host_ns, s.T_base_tcp) for s in r.arm_states(arm_id)]
+        states = [(s.provenance.t_host_ns, s.T_base_tcp, s.mode) for s in r.arm_states(arm_id)]
         if not states:
             raise DataError(f"--from {path}: no states of arm '{arm_id}'")
-        t_states = np.array([t for t, _ in states])
-        out = []
+        t_states = np.array([t for t, _, _ in states])
+        out, skipped = [], []
         for frame in r.rgbd_frames(camera_id):
-            t = frame.provenance.t_host_ns
+            t, name = frame.provenance.t_host_ns, f"frame-{frame.provenance.seq:04d}"
             k = int(np.searchsorted(t_states, t, side="right")) - 1
             if k < 0 or (t - t_states[k]) * 1e-9 > max_gap_s:
-                continue
-            out.append(RecordedPose(f"frame-{frame.provenance.seq:04d}", states[k][1], frame.color,
-                                    frame.intrinsics))
+                skipped.append(SkippedView(name, f"no arm state within {max_gap_s} s before the frame"))
+            elif states[k][2] != ArmMode.IDLE:
+                skipped.append(SkippedView(name, f"the arm was {states[k][2]}"))
+            else:
+                out.append(RecordedPose(name, states[k][1], frame.color, frame.intrinsics))
     if not out:
         raise DataError(f"--from {path}: no frame of camera '{camera_id}' has an arm state of '{arm_id}' "
-                        f"within {max_gap_s} s before it")
-    return out
+                        f"(idle) within {max_gap_s} s before it")
+    return out, skipped
 
 
 def tactile_images(path: str | Path, sensor_id: str) -> NamedImages:

@@ -323,8 +323,8 @@ def _hand_eye_inputs(cfg: NbsConfig, spec: Any, source: Path | None, intrinsics:
 
     fixed = files.load_intrinsics(intrinsics).camera if intrinsics is not None else None
     if source is not None:
-        pairs = sources.mcap_pose_pairs(source, cfg.camera.id, cfg.arm.id)
-        return pairs, [], fixed or pairs[0].intrinsics, None
+        pairs, skipped = sources.mcap_pose_pairs(source, cfg.camera.id, cfg.arm.id)
+        return pairs, skipped, fixed or pairs[0].intrinsics, None
 
     async def live() -> tuple[list[Any], list[Any], Any, dict[str, Any] | None]:
         from nbs_edge.calibration.poses import PoseSetOptions

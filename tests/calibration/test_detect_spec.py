@@ -37,3 +37,19 @@ def test_a_scene_without_any_markers_is_no_mismatch(named):
     blank = [("a", np.full_like(named[0][1], 128)), ("b", np.zeros_like(named[0][1]))]
     det = detect_views(blank, BoardSpec())
     assert not det.views and [s.name for s in det.skipped] == ["a", "b"]
+
+
+def test_other_markers_beside_a_found_board_are_not_a_mismatch(named):
+    import cv2
+
+    name, img = named[0]
+    stray = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_5X5_100), 60, 40)
+    patched = img.copy()
+    patched[170:230, 5:65] = 255  # a white card with marker 60 (the 7x5 board has ids 0..16)
+    patched[180:220, 15:55] = stray[..., None]
+    det = detect_views([(name, patched)], BoardSpec())
+    assert len(det.views) == 1 and 60 in det.views[0].marker_ids.tolist()
+    alone = np.full_like(img, 128)
+    alone[100:160, 140:200] = patched[170:230, 5:65]  # without the board the card does count against the spec
+    with pytest.raises(BoardMismatchError, match=r"ids \[60\]"):
+        detect_views([(name, alone)], BoardSpec())
