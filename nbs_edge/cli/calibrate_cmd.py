@@ -88,6 +88,12 @@ def _write_all(outputs: list[tuple[Path, bytes]]) -> None:
         raise DataError(f"writing {path}: {exc}") from None
 
 
+def _settings(config: Path | None, mock: bool, source: Path | None, **options: Any) -> dict[str, Any]:
+    """How a result was made (kept in its file beside the commit): config, source and the options."""
+    return {"config": str(config) if config else None, "mock": mock, "source": str(source) if source else "live",
+            **options}
+
+
 def _json_bytes(obj: dict[str, Any]) -> bytes:
     return (json.dumps(obj, indent=2) + "\n").encode()
 
@@ -275,6 +281,9 @@ def intrinsics_cmd(
         try:
             data = files.intrinsics_dict(serial, c, res.rms_px, res.views_used,
                                          {"camera_id": cfg.camera.id, "board": spec.to_dict(),
+                                          "settings": _settings(config, mock, source, model=model, terms=terms,
+                                                                views=views, seed=seed, min_views=min_views,
+                                                                max_rms=max_rms, handheld=handheld),
                                           "coverage": res.coverage(), "rejected": res.rejected,
                                           "skipped": {s.name: s.reason for s in res.skipped}})
             _write_all([(report_path, _png_bytes(lambda p: figures.intrinsics_figure(res, p))),
@@ -407,7 +416,9 @@ def hand_eye_cmd(
             details = {"method": result.method, "consistency_mm": result.consistency_mm,
                        "consistency_deg": result.consistency_deg, "poses": result.poses,
                        "T_base_board": result.consistency.T_base_board.tolist(), "board": spec.to_dict(),
-                       "camera_id": cfg.camera.id, "skipped": {s.name: s.reason for s in skipped}}
+                       "camera_id": cfg.camera.id, "skipped": {s.name: s.reason for s in skipped},
+                       "settings": _settings(config, mock, source, poses=poses, seed=seed, max_mm=max_mm,
+                                             max_deg=max_deg, intrinsics=str(intrinsics) if intrinsics else None)}
             data = files.hand_eye_dict(out_path, "camera", result.T_tcp_camera, details)
             _write_all([(report_path, _png_bytes(lambda p: figures.hand_eye_figure(result, names, p))),
                         (out_path, _json_bytes(data))])
@@ -518,7 +529,9 @@ def tactile_cmd(
     accepted = rms is None or rms <= max_rms
     if accepted or force:
         data = files.densetact_dict(cal_id, full_size, full.center, full.radius, crop, exposure, fisheye,
-                                    ref_path.name, {"fisheye_source": source_fe, "frames": full.frames})
+                                    ref_path.name, {"fisheye_source": source_fe, "frames": full.frames,
+                                                    "settings": _settings(config, mock, source,
+                                                                          gel_edge_deg=gel_edge_deg)})
         ref = tactile.crop_reference(full, crop)
         ok, png = cv2.imencode(".png", cv2.cvtColor(ref, cv2.COLOR_RGB2BGR))
         try:
