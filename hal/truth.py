@@ -11,6 +11,7 @@ The supervisor and the CLI tools ask ``rig.truth`` and get real answers (twins) 
 - ``candidate_pool()``: the only camera poses the rig can reach (a replayed capture), or None.
 - ``heldout_views(n, seed)``: evaluation views that are never trained on.
 - ``touch_truth()``: the world's surface for the touch stage's metrics, or None.
+- ``calibration()``: what calibration is checked against (true lens, hand-eye, board, gel), or None.
 """
 
 from __future__ import annotations
@@ -71,6 +72,8 @@ class GroundTruth(Protocol):
 
     def touch_truth(self) -> TouchTruth | None: ...
 
+    def calibration(self) -> dict[str, Any] | None: ...
+
 
 class NoTruth:
     """The truth of a real rig: nothing is known beyond the sensors."""
@@ -90,6 +93,9 @@ class NoTruth:
         return []
 
     def touch_truth(self) -> TouchTruth | None:
+        return None
+
+    def calibration(self) -> dict[str, Any] | None:
         return None
 
 

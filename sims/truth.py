@@ -95,6 +95,10 @@ class SimTruth:
         obj_pts = sample(targets, scene.seed + 1)[0] if targets else np.zeros((0, 3))
         return TouchTruth(pts, nrm, obj_pts)
 
+    def calibration(self) -> dict[str, Any]:
+        """True lens, true hand-eye, board pose and gel circle of the sim world."""
+        return self.world.calibration_truth()
+
 
 class ReplayTruth:
     """Truth of a replayed ``nbs-edge sim capture`` file (absent for a recording without ``/gt`` topics)."""
@@ -162,4 +166,7 @@ class ReplayTruth:
         return out
 
     def touch_truth(self) -> TouchTruth | None:
+        return None
+
+    def calibration(self) -> dict[str, Any] | None:
         return None

@@ -19,7 +19,8 @@ ALLOWED: dict[str, set[str]] = {
     "errors": set(),
     "storage": {"errors", "config"},  # atomic writes, free-space checks
     "geometry": {"errors"},
-    "config": {"errors", "registry"},  # loading a config asks the registry which backends exist and their options
+    # loading a config asks the registry which backends exist and their options, and reads a named hand-eye file
+    "config": {"errors", "registry", "calibration"},
     "hal": {"errors", "geometry"},
     "recording": FOUNDATION | {"hal"},
     "planning": FOUNDATION,
@@ -31,8 +32,8 @@ ALLOWED: dict[str, set[str]] = {
     "supervisor": FOUNDATION | {"hal", "splat", "fisher", "priors", "planning", "recording", "touch", "registry"},
     "registry": {"errors", "config", "hal", "drivers", "sims"},
     "cli": FOUNDATION | {"registry", "supervisor", "recording", "planning", "calibration", "hal", "splat"},
-    "drivers": FOUNDATION | {"hal", "recording", "planning"},
-    "sims": FOUNDATION | {"hal", "recording", "planning", "priors", "drivers"},
+    "drivers": FOUNDATION | {"hal", "recording", "planning", "calibration"},  # calibration files they read
+    "sims": FOUNDATION | {"hal", "recording", "planning", "priors", "drivers", "calibration"},
     "__main__": {"cli"},
     "__init__": set(),
 }
@@ -67,7 +68,8 @@ def imported_packages(path: Path) -> dict[str, int]:
         if isinstance(node, ast.Import):
             names = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names = [node.module] + ([f"nbs_edge.{a.name}" for a in node.names] if node.module == "nbs_edge" else [])
+            names = [node.module] + ([f"nbs_edge.{a.name}" for a in node.names if not a.name.startswith("__")]
+                                     if node.module == "nbs_edge" else [])
         elif isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in docs:
             names = [f"nbs_edge.{m}" for m in MODULE_IN_STRING.findall(node.value)]
         for n in names:
