@@ -53,6 +53,11 @@ class TactileConfig(Section):
     allow_index_path: bool = Field(False, description="accept /dev/videoN paths (they change between boots)")
     replay_file: str | None = None
     options: dict[str, Any] = Field(default_factory=dict)
+    depth_model_path: str | None = Field(
+        None, description="DenseTact depth network (ONNX): gel image [1, 3, H, W] (+ the no-contact reference) -> "
+        "radial depth [1, 1, H, W]; required for a real sensor, a twin simulates it")
+    depth_model_output_scale: float = Field(1.0, gt=0, description="metres per unit of the model output (mm: 0.001)")
+    depth_model_providers: list[str] = Field(default_factory=lambda: ["CPUExecutionProvider"])
 
 
 class WorkspaceBox(Section):
@@ -107,6 +112,12 @@ class HandEyeConfig(Section):
                                  [0.0, 0.0, 0.0, 1.0]],
         description="camera pose in the end_effector_link frame (GEN3.md colour module); replace by calibration",
     )
+    T_tcp_tactile: list[list[float]] = Field(
+        default_factory=lambda: [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.03],
+                                 [0.0, 0.0, 0.0, 1.0]],
+        description="tactile tool frame (gel hemisphere centre, z = gel axis, the fisheye's optical frame) in the "
+                    "end_effector_link frame; replace by calibration",
+    )
 
     @field_validator("T_tcp_camera")
     @classmethod
@@ -119,6 +130,11 @@ class HandEyeConfig(Section):
         if not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6):
             raise ValueError("rotation block is not orthonormal")
         return v
+
+    @field_validator("T_tcp_tactile")
+    @classmethod
+    def _tactile_is_rigid(cls, v: list[list[float]]) -> list[list[float]]:
+        return cls._is_rigid(v)
 
 
 # --------------------------------------------------------------------------- scene and sims
@@ -173,6 +189,11 @@ class SimTactileConfig(Section):
         default_factory=lambda: [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.03],
                                  [0.0, 0.0, 0.0, 1.0]],
         description="gel centre pose in the end_effector_link frame (z = the gel's axis)")
+    depth_noise_m: float = Field(1e-4, ge=0, description="simulated depth network: radial depth noise std (m)")
+    depth_blur_px: float = Field(1.0, ge=0, description="simulated depth network: Gaussian blur of its output (px)")
+    depth_edge_bias_m: float = Field(
+        3e-4, description="simulated depth network: radial depth bias at the gel edge (90 deg off axis), growing "
+        "with the square of the angle from the axis (m)")
 
 
 class SimConfig(Section):
@@ -387,6 +408,60 @@ class RecordingConfig(Section):
     flush_interval_s: float = Field(1.0, gt=0, le=1.0, description="flush at least this often")
 
 
+class TouchConfig(Section):
+    """Next Best Touch: candidates on the object's Gaussians, depth-only FisherRF, the guarded approach and
+    the tactile frame -> touch-camera depth pipeline (``nbs_edge.touch``)."""
+
+    strategy: Literal["fisher-touch", "random-touch", "none"] = Field(
+        "fisher-touch", description="touch selection: depth FisherRF on object Gaussians, random, or no touches")
+    candidates: int = Field(20, gt=0, description="touch candidates per selection")
+    selection_budget_s: float = Field(1.0, gt=0, description="anytime touch scoring returns the best so far")
+    min_opacity: float = Field(0.5, ge=0, lt=1, description="candidate surface points: Gaussians above this opacity")
+    min_spacing_m: float = Field(0.004, ge=0, description="candidate surface points at least this far apart")
+    gel_radius_m: float = Field(0.015, gt=0, description="radius of the gel hemisphere (tip = centre + r * axis)")
+    standoff_m: float = Field(0.02, gt=0, description="pre-touch pose: gel tip this far from the expected surface")
+    approach_speed_m_s: float = Field(0.01, gt=0, description="speed of the guarded approach along the normal")
+    retract_speed_m_s: float = Field(0.02, gt=0, description="speed of the retract to the standoff pose")
+    max_speed_m_s: float = Field(0.05, gt=0, validate_default=True, description="no touch motion is sent faster than this")
+    max_overtravel_m: float = Field(0.01, gt=0, description="the approach ends at most this far past the surface")
+    contact_threshold: float = Field(5e-4, gt=0, description="contact = gel deformation above this (m)")
+    contact_min_pixels: int = Field(5, gt=0, description="... on at least this many tactile pixels")
+    max_press_depth_m: float = Field(0.004, gt=0, validate_default=True, description="deepest allowed gel deformation (m)")
+    reaction_time_s: float = Field(
+        0.1, gt=0, description="bound on contact -> arm at rest (frame period + detection + stop); a speed whose "
+        "press after that time would exceed max_press_depth_m is refused before sending")
+    sensor_timeout_s: float = Field(0.25, gt=0, description="tactile silent this long during a touch motion: stop")
+    move_timeout_margin_s: float = Field(2.0, gt=0, description="touch move timeout = duration * 1.5 + this")
+    table_clearance_m: float = Field(0.01, ge=0, description="gel at contact at least this far above the table")
+    roll_samples: int = Field(4, gt=0, description="rolls about the gel axis tried for reachability")
+    camera_size_px: int = Field(64, gt=0, description="touch camera: square image side (px)")
+    camera_fov_deg: float = Field(45.0, gt=0, lt=180, description="touch camera: field of view")
+    camera_offset_m: float = Field(0.03, gt=0, description="touch camera behind the gel centre along its axis (m)")
+    camera_far_margin_m: float = Field(0.02, gt=0, description="touch camera renders to this far past the surface")
+    pullback_step_m: float = Field(0.01, gt=0, description="scoring camera pulled back along -z in these steps")
+    pullback_max_m: float = Field(0.1, ge=0, description="... at most this far, until it renders depth")
+    pullback_min_coverage: float = Field(0.05, gt=0, le=1, description="'renders depth': this image fraction alpha>0.5")
+    max_radius_frac: float = Field(0.85, gt=0, le=1, description="tactile points within this fraction of the image "
+                                   "circle radius (the gel rim is unreliable)")
+    mesh_max_edge_m: float = Field(0.002, gt=0, description="mesh triangles with a longer edge are dropped")
+
+    @field_validator("max_speed_m_s")
+    @classmethod
+    def _speeds_below_cap(cls, v: float, info) -> float:
+        for name in ("approach_speed_m_s", "retract_speed_m_s"):
+            if name in info.data and info.data[name] > v:
+                raise ValueError(f"{name} ({info.data[name]}) exceeds max_speed_m_s ({v})")
+        return v
+
+    @field_validator("max_press_depth_m")
+    @classmethod
+    def _threshold_below_press(cls, v: float, info) -> float:
+        if info.data.get("contact_threshold", 0.0) >= v:
+            raise ValueError(f"contact_threshold ({info.data['contact_threshold']} m) must be below "
+                             f"max_press_depth_m ({v} m)")
+        return v
+
+
 # --------------------------------------------------------------------------- root
 
 
@@ -407,6 +482,7 @@ class NbsConfig(Section):
     planning: PlanningConfig = Field(default_factory=PlanningConfig)
     supervisor: SupervisorConfig = Field(default_factory=SupervisorConfig)
     recording: RecordingConfig = Field(default_factory=RecordingConfig)
+    touch: TouchConfig = Field(default_factory=TouchConfig)
 
 
 # --------------------------------------------------------------------------- loading and errors

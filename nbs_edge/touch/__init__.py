@@ -1,0 +1,13 @@
+"""Next Best Touch: from a tactile frame to depth supervision, touch candidates and their scores, the
+guarded approach.
+
+- ``frames``       checks on tactile frames (calibration, size) and radial depth (NaN, negative)
+- ``depth_model``  the DenseTact depth network (ONNX) or a twin's simulated one: image -> radial depth
+- ``points``       p = d t along the calibrated fisheye rays, deformation and contact
+- ``mesh``         the pixel-grid triangle mesh, long edges dropped
+- ``raster``       a z-buffer of that mesh in a pinhole camera
+- ``camera``       the touch camera behind the gel
+- ``measure``      the whole chain for one touch: ``measure_touch`` -> ``TouchMeasurement``
+
+Pure functions on arrays and camera models, except the guarded approach, which drives HAL objects.
+"""
