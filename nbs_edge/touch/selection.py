@@ -93,11 +93,16 @@ class FisherTouchStrategy:
                                       fisher.hutchinson_probes, name=self.name, seed=seed)
 
     def visible(self, params: GaussianParams, camera: RasterCamera) -> Tensor:
-        """Rows [M] of the Gaussians the camera sees (non-zero screen radius)."""
+        """Rows [M] of the Gaussians the camera sees (non-zero screen radius). The projection culls by
+        the mean's depth first, so only means between the near and far planes are projected."""
         with torch.no_grad():
-            proj = project_gaussians(params.means, params.quats, params.scales, camera.viewmat, camera.K,
+            V = camera.viewmat.to(params.means.dtype)
+            z = params.means @ V[2, :3] + V[2, 3]
+            rows = torch.nonzero((z > camera.near) & (z < camera.far)).squeeze(1)
+            sub = _subset(params, rows)
+            proj = project_gaussians(sub.means, sub.quats, sub.scales, camera.viewmat, camera.K,
                                      camera.width, camera.height, camera.near, camera.far)
-        return torch.nonzero(proj.radii > 0).squeeze(1)
+        return rows[proj.radii > 0]
 
     def pull_back(self, params: GaussianParams, T_base_sensor: np.ndarray) -> tuple[RasterCamera, float, Tensor]:
         """(scoring camera, pull-back distance, visible rows); DataError when no position renders depth."""
