@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -155,6 +156,22 @@ class McapReplayArm(ReplayDevice[ArmState]):
         self._check_can_move()
         index, _ = self.nearest_pose(T_base_tcp)
         return await self._move_to(index, timeout)
+
+    async def move_linear(self, T_base_tcp: np.ndarray, speed_m_s: float, timeout: float) -> ArmState:
+        """Emulated: as :meth:`move_to_pose` (the recorded pose nearest the target, within the tolerance),
+        taking distance / ``speed_m_s``; the recorded states between are not replayed. Speeds outside
+        (0, ``arm.max_cartesian_speed_m_s``] are refused."""
+        speed = float(speed_m_s)
+        if not (math.isfinite(speed) and 0 < speed <= self._move_speed + 1e-12):
+            raise DeviceOperationError(f"arm '{self.device_id}': Cartesian speed {speed_m_s} m/s outside "
+                                       f"(0, {self._move_speed}] m/s; not moving")
+        self._check_can_move()
+        index, _ = self.nearest_pose(T_base_tcp)
+        cap, self._move_speed = self._move_speed, speed
+        try:
+            return await self._move_to(index, timeout)
+        finally:
+            self._move_speed = cap
 
     async def move_joints(self, q: np.ndarray, timeout: float) -> ArmState:
         """Go to the recorded joint configuration nearest ``q`` (max per-joint distance within tolerance)."""

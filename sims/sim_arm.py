@@ -9,6 +9,13 @@
   intermediate states at ``sim.state_rate_hz``; otherwise it completes at once (fast tests), but a
   move longer than its ``timeout`` still stops where the profile is at ``timeout`` and raises
   DeviceTimeoutError.
+- ``move_linear``: the TCP on a straight line (orientation slerped) at a constant ``speed_m_s``
+  (at most ``arm.max_cartesian_speed_m_s``; a pure rotation at ``LINEAR_ANGULAR_SPEED``). The
+  target, then the line sampled every 2.5 mm / degree, are solved by IK seeded at the current
+  joints before anything moves (joints interpolated linearly between samples: the TCP stays within
+  ~0.1 mm of the line); an unreachable sample or a joint jump between samples (an IK branch change)
+  refuses the move. It always runs in real time, even with ``sim.realtime_moves`` off, so that a
+  contact monitor can stop it part-way.
 - ``stop()`` halts a move where it is (the move raises DeviceOperationError); ``emergency_stop()``
   also latches ESTOP: moves raise ArmFaultError until ``clear_faults()``.
 - Fault injection (supervisor HIL tests): :meth:`fail_next_move` refuses the next move;
@@ -20,13 +27,16 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from nbs_edge.config import NbsConfig, WorkspaceBox
 from nbs_edge.errors import ArmFaultError, DataError, DeviceOperationError, DeviceTimeoutError
+from nbs_edge.geometry import axis_angle_to_matrix, matrix_to_axis_angle
 from nbs_edge.hal.base import DeviceBase, ReadingBuffer
 from nbs_edge.hal.readings import ArmMode, ArmState, Provenance
 from nbs_edge.sims.renderer import check_pose
@@ -34,12 +44,26 @@ from nbs_edge.sims.world import SimWorld
 
 KIN_CONTEXT_KEY = "gen3_kinematics"
 HOME_Q = np.deg2rad([0.0, 15.0, 180.0, -130.0, 0.0, 55.0, 90.0])  # Kinova "Home" (230 deg = -130 deg)
+LINE_STEP_M = 2.5e-3  # a straight move is solved by IK at least every 2.5 mm ...
+LINE_STEP_RAD = math.radians(1.0)  # ... and every degree of rotation
+LINE_MAX_JOINT_STEP_RAD = 0.1  # a larger joint change between neighbouring samples: IK changed branch
+LINEAR_ANGULAR_SPEED = 0.5  # rad/s of a straight move that only turns the TCP
 
 
 def smooth_step(s: float) -> float:
     """Cubic 3 s^2 - 2 s^3 on [0, 1]: zero speed at both ends, peak 1.5x the mean."""
     s = min(max(s, 0.0), 1.0)
     return s * s * (3.0 - 2.0 * s)
+
+
+def line_poses(T0: np.ndarray, T1: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Poses [K, 4, 4] at fractions s [K] of the straight line T0 -> T1 (translation linear, rotation slerped)."""
+    rotvec = matrix_to_axis_angle(T0[:3, :3].T @ T1[:3, :3])
+    out = np.tile(np.eye(4), (len(s), 1, 1))
+    for k, sk in enumerate(s):
+        out[k, :3, :3] = T0[:3, :3] @ axis_angle_to_matrix(sk * rotvec)
+        out[k, :3, 3] = (1 - sk) * T0[:3, 3] + sk * T1[:3, 3]
+    return out
 
 
 class _MoveAborted(Exception):
@@ -51,7 +75,8 @@ class SimArm(DeviceBase):
 
     def __init__(self, world: SimWorld, kinematics: Any, device_id: str = "arm0", *, realtime: bool = True,
                  speed_scale: float = 1.0, max_joint_speed: float | None = None, state_rate_hz: float = 50.0,
-                 workspace: WorkspaceBox | None = None, q_start: np.ndarray | None = None) -> None:
+                 workspace: WorkspaceBox | None = None, q_start: np.ndarray | None = None,
+                 max_cartesian_speed: float = 0.25) -> None:
         super().__init__(device_id)
         self.world = world
         self.kin = kinematics
@@ -62,6 +87,7 @@ class SimArm(DeviceBase):
             speeds = np.minimum(speeds, max_joint_speed)
         self.joint_speed = speeds * speed_scale  # [7] rad/s peak
         self.workspace = workspace or WorkspaceBox()
+        self.max_cartesian_speed = float(max_cartesian_speed)
         self._buffer: ReadingBuffer[ArmState] = ReadingBuffer(device_id)
         self._seq = 0
         self._mode = ArmMode.IDLE
@@ -84,7 +110,7 @@ class SimArm(DeviceBase):
             kin = context[KIN_CONTEXT_KEY] = Gen3Kinematics(cfg.planning)  # leaves torch's thread count alone
         return cls(world, kin, cfg.arm.id, realtime=cfg.sim.realtime_moves, speed_scale=cfg.sim.move_speed_scale,
                    max_joint_speed=cfg.arm.max_joint_speed_rad_s, state_rate_hz=cfg.sim.state_rate_hz,
-                   workspace=cfg.arm.workspace)
+                   workspace=cfg.arm.workspace, max_cartesian_speed=cfg.arm.max_cartesian_speed_m_s)
 
     def _initial_q(self, q_start: np.ndarray | None) -> np.ndarray:
         """The given start, else IK of the world's start TCP pose, else Kinova Home."""
@@ -198,7 +224,7 @@ class SimArm(DeviceBase):
             bad = [i + 1 for i in range(7) if not lo[i] <= q[i] <= hi[i]]
             raise DeviceOperationError(f"arm '{self.device_id}': joint target outside the limits (joints {bad})")
         self._check_workspace(self.kin.fk(q[None])[0])
-        return await self._execute(q, timeout)
+        return await self._execute_joint(q, timeout)
 
     async def move_to_pose(self, T_base_tcp: np.ndarray, timeout: float) -> ArmState:
         """Move the TCP (end_effector_link) to ``T_base_tcp`` (4, 4) via IK seeded at the current joints."""
@@ -210,16 +236,59 @@ class SimArm(DeviceBase):
             raise DeviceOperationError(
                 f"arm '{self.device_id}': target {np.round(T[:3, 3], 4).tolist()} is unreachable "
                 f"(best IK: {res.err_pos[0] * 1000:.1f} mm, {np.rad2deg(res.err_rot[0]):.2f} deg off)")
-        return await self._execute(res.q[0], timeout)
+        return await self._execute_joint(res.q[0], timeout)
 
     def move_duration(self, q_target: np.ndarray) -> float:
         """Seconds the move from the current joints to ``q_target`` takes (see module docstring)."""
         return float(1.5 * np.max(np.abs(np.asarray(q_target) - self._q) / self.joint_speed))
 
-    async def _execute(self, q_target: np.ndarray, timeout: float) -> ArmState:
+    async def move_linear(self, T_base_tcp: np.ndarray, speed_m_s: float, timeout: float) -> ArmState:
+        """Move the TCP on a straight line to ``T_base_tcp`` at ``speed_m_s`` (see the module docstring)."""
+        T = check_pose(T_base_tcp, f"arm '{self.device_id}': T_base_tcp")
+        speed = float(speed_m_s)
+        if not (math.isfinite(speed) and 0 < speed <= self.max_cartesian_speed + 1e-12):
+            raise DeviceOperationError(f"arm '{self.device_id}': Cartesian speed {speed_m_s} m/s outside "
+                                       f"(0, {self.max_cartesian_speed}] m/s; not moving")
+        self._check_can_move()
+        self._check_workspace(T)
+        goal = await asyncio.to_thread(self.kin.ik, T[None], self._q[None])
+        if not bool(goal.feasible[0]):
+            raise DeviceOperationError(
+                f"arm '{self.device_id}': target {np.round(T[:3, 3], 4).tolist()} is unreachable "
+                f"(best IK: {goal.err_pos[0] * 1000:.1f} mm off); not moving")
+        T0 = self.kin.fk(self._q[None])[0]
+        dist = float(np.linalg.norm(T[:3, 3] - T0[:3, 3]))
+        angle = float(np.linalg.norm(matrix_to_axis_angle(T0[:3, :3].T @ T[:3, :3])))
+        k = max(1, math.ceil(dist / LINE_STEP_M), math.ceil(angle / LINE_STEP_RAD))
+        s = np.linspace(0.0, 1.0, k + 1)
+        res = await asyncio.to_thread(self.kin.ik, line_poses(T0, T, s[1:]), self._q[None])
+        bad = np.nonzero(~res.feasible)[0]
+        if len(bad):
+            raise DeviceOperationError(f"arm '{self.device_id}': the straight line to {np.round(T[:3, 3], 4).tolist()} "
+                                       f"leaves the reachable set {s[bad[0] + 1] * dist * 1e3:.1f} mm along; not moving")
+        q_path = np.concatenate([self._q[None], res.q])  # [k + 1, 7]
+        jump = np.max(np.abs(np.diff(q_path, axis=0)))
+        if jump > LINE_MAX_JOINT_STEP_RAD:
+            raise DeviceOperationError(f"arm '{self.device_id}': no continuous joint path along the straight line "
+                                       f"(a {jump:.2f} rad jump between samples); not moving")
+        duration = max(dist / speed, angle / LINEAR_ANGULAR_SPEED)
+
+        def at(t: float) -> np.ndarray:
+            u = min(max(t / duration, 0.0), 1.0) if duration > 0 else 1.0
+            return np.array([np.interp(u, s, q_path[:, j]) for j in range(7)])
+
+        return await self._execute(at, duration, timeout, q_path[-1], realtime=True)
+
+    async def _execute_joint(self, q_target: np.ndarray, timeout: float) -> ArmState:
         q0 = self._q.copy()
         dq = q_target - q0
         duration = self.move_duration(q_target)
+        return await self._execute(lambda t: q0 + smooth_step(t / duration if duration > 0 else 1.0) * dq,
+                                   duration, timeout, q_target, self.realtime)
+
+    async def _execute(self, at: Callable[[float], np.ndarray], duration: float, timeout: float,
+                       q_target: np.ndarray, realtime: bool) -> ArmState:
+        """Run the joint profile ``at(t)`` (t in s, 0..duration) with timeouts, aborts and injected faults."""
         fault, self._fault_at = self._fault_at, None
         end_s = min(duration, timeout)  # profile time at which the move ends
         if fault is not None:
@@ -228,10 +297,10 @@ class SimArm(DeviceBase):
         self._mode = ArmMode.MOVING
         self._abort = None
         try:
-            if self.realtime and duration > 0:
-                await self._run_realtime(q0, dq, duration, end_s)
+            if realtime and duration > 0:
+                await self._run_realtime(at, end_s)
             else:
-                self._set_q(q0 + smooth_step(end_s / duration if duration > 0 else 1.0) * dq)
+                self._set_q(at(end_s))
         except _MoveAborted:
             kind = self._abort
             self._mode = ArmMode.ESTOP if kind == "estop" else ArmMode.IDLE
@@ -257,7 +326,7 @@ class SimArm(DeviceBase):
         self._set_q(q_target)
         return self._publish()
 
-    async def _run_realtime(self, q0: np.ndarray, dq: np.ndarray, duration: float, end_s: float) -> None:
+    async def _run_realtime(self, at: Callable[[float], np.ndarray], end_s: float) -> None:
         period = 1.0 / self.state_rate_hz
         t0 = time.monotonic()
         while True:
@@ -265,7 +334,7 @@ class SimArm(DeviceBase):
                 raise _MoveAborted
             t = time.monotonic() - t0
             done = t >= end_s
-            self._set_q(q0 + smooth_step(min(t, end_s) / duration) * dq)
+            self._set_q(at(min(t, end_s)))
             self._publish()
             if done:
                 return

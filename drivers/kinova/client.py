@@ -541,6 +541,15 @@ class KortexClient:
             raise DeviceOperationError(f"kortex {self.where}: no stored action named {name!r}")
         return await self._execute(UID.ExecuteActionFromReference, match[0].handle, timeout)
 
+    async def move_linear(self, T_base_tool: np.ndarray, speed_m_s: float, timeout: float, *,
+                          orientation_speed_deg_s: float = 45.0) -> pb.ActionNotification:
+        """A straight Cartesian line to ``T_base_tool``: ReachPose (the controller's Cartesian trajectory)
+        with the translation speed constraint ``speed_m_s``, which must be given and within the configured
+        cap; the limits are checked before anything is sent."""
+        speed = float(speed_m_s)
+        self._require_limits().check_pose_move(np.asarray(T_base_tool, dtype=np.float64), speed, None)
+        return await self.reach_pose(T_base_tool, timeout, speed=speed, orientation_speed_deg_s=orientation_speed_deg_s)
+
     async def _execute(self, uid: int, request, timeout: float) -> pb.ActionNotification:
         if self._lost is not None:
             raise KortexConnectionLost(str(self._lost))
