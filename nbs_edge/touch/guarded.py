@@ -1,0 +1,299 @@
+"""The guarded touch: standoff -> approach along the gel axis until contact -> capture -> retract.
+
+    move_to_pose(standoff)             monitor on: contact here is "early_contact" (stop, back off)
+    fresh no-contact reference frame at the standoff
+    move_linear(end, approach_speed)   monitor: deformation > contact_threshold -> arm.stop()
+    capture (arm at rest), retract: move_linear(standoff, retract_speed)
+
+Safety, enforced by :func:`check_plan` before anything is sent: travel past the expected surface at
+most ``max_overtravel_m``; approach speed within ``touch.max_speed_m_s`` and the arm's Cartesian cap;
+the worst-case press ``contact_threshold + speed * reaction_time_s`` within ``max_press_depth_m``;
+standoff and end TCP poses inside the workspace box; a straight approach (one orientation, travel
+along the gel axis).
+
+Outcomes (:class:`TouchOutcome`): ``contact`` (frame and radial depth at rest, deformation, arm
+pose), ``no_contact`` (the full travel ran without contact; retracted), ``early_contact`` (contact
+during the standoff move or already at the standoff; stopped, backed off ``standoff_m``). A tactile
+sensor silent for ``sensor_timeout_s`` during a monitored move stops the arm and raises
+:class:`TactileSilentError` (during the approach after retracting to the standoff); a bad frame
+does the same with its DataError; an arm fault propagates without another move. Cancelling the
+routine stops the arm first. Frames for the reference and the capture are taken after the arm has
+arrived or stopped.
+
+Works with any objects that follow the HAL ``Arm`` (with ``move_linear``) and ``TactileSensor``
+Protocols; the depth model gives the radial depth of each frame (``touch.depth_model``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import Callable, Coroutine
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from nbs_edge.config import TouchConfig, WorkspaceBox
+from nbs_edge.errors import ArmFaultError, DeviceOperationError, DeviceTimeoutError
+from nbs_edge.geometry import rotation_angle
+from nbs_edge.hal.readings import TactileFrame
+from nbs_edge.touch.candidates import TouchCandidate
+from nbs_edge.touch.contact import ContactMeter
+from nbs_edge.touch.depth_model import TactileDepth
+
+Status = Literal["contact", "no_contact", "early_contact"]
+PhaseHook = Callable[[str], None]
+
+
+class TouchRefusedError(DeviceOperationError):
+    """A touch plan broke a safety limit; nothing was sent to the arm."""
+
+
+class TactileSilentError(DeviceTimeoutError):
+    """The tactile sensor sent no frame for ``touch.sensor_timeout_s`` during a touch motion (arm stopped)."""
+
+
+@dataclass(frozen=True)
+class TouchPlan:
+    """Standoff and approach-end TCP poses [4, 4], the expected first-contact travel and the approach speed."""
+
+    T_base_tcp_standoff: np.ndarray
+    T_base_tcp_end: np.ndarray
+    surface_travel_m: float  # distance from the standoff to the expected surface along the approach
+    speed_m_s: float
+
+    @classmethod
+    def from_candidate(cls, candidate: TouchCandidate, cfg: TouchConfig) -> TouchPlan:
+        return cls(candidate.T_base_tcp_standoff, candidate.T_base_tcp_end, cfg.standoff_m, cfg.approach_speed_m_s)
+
+    @property
+    def travel_m(self) -> float:
+        return float(np.linalg.norm(self.T_base_tcp_end[:3, 3] - self.T_base_tcp_standoff[:3, 3]))
+
+    @property
+    def overtravel_m(self) -> float:
+        """How far the approach would go past the expected surface."""
+        return self.travel_m - self.surface_travel_m
+
+    @property
+    def approach(self) -> np.ndarray:
+        """[3] unit direction of the approach (base frame)."""
+        d = self.T_base_tcp_end[:3, 3] - self.T_base_tcp_standoff[:3, 3]
+        return d / max(float(np.linalg.norm(d)), 1e-12)
+
+
+def check_plan(plan: TouchPlan, cfg: TouchConfig, workspace: WorkspaceBox, max_cartesian_speed: float,
+               T_tcp_tactile: np.ndarray | None = None) -> None:
+    """TouchRefusedError naming the broken limit (module docstring); nothing has been sent yet."""
+    for name in ("T_base_tcp_standoff", "T_base_tcp_end"):
+        T = np.asarray(getattr(plan, name), dtype=np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise TouchRefusedError(f"touch refused: {name} is not a finite 4x4 pose")
+    if plan.travel_m <= 0 or plan.surface_travel_m < 0:
+        raise TouchRefusedError(f"touch refused: approach of {plan.travel_m:.4f} m with the surface expected "
+                                f"{plan.surface_travel_m:.4f} m along it")
+    if plan.overtravel_m > cfg.max_overtravel_m + 1e-9:
+        raise TouchRefusedError(f"touch refused: the approach goes {plan.overtravel_m * 1e3:.1f} mm past the expected "
+                                f"surface, touch.max_overtravel_m is {cfg.max_overtravel_m * 1e3:.1f} mm")
+    cap = min(cfg.max_speed_m_s, max_cartesian_speed)
+    if not (math.isfinite(plan.speed_m_s) and 0 < plan.speed_m_s <= cap + 1e-12):
+        raise TouchRefusedError(f"touch refused: approach speed {plan.speed_m_s} m/s outside (0, {cap}] m/s")
+    press = cfg.contact_threshold + plan.speed_m_s * cfg.reaction_time_s
+    if press > cfg.max_press_depth_m + 1e-12:
+        raise TouchRefusedError(f"touch refused: at {plan.speed_m_s} m/s the press may reach {press * 1e3:.2f} mm "
+                                f"before the arm stops ({cfg.reaction_time_s} s), touch.max_press_depth_m is "
+                                f"{cfg.max_press_depth_m * 1e3:.2f} mm")
+    R0, R1 = plan.T_base_tcp_standoff[:3, :3], plan.T_base_tcp_end[:3, :3]
+    if rotation_angle(R0.T @ R1) > 1e-6:
+        raise TouchRefusedError("touch refused: the approach would turn the tool (standoff and end orientations differ)")
+    if T_tcp_tactile is not None:
+        axis = (plan.T_base_tcp_standoff @ np.asarray(T_tcp_tactile, dtype=np.float64))[:3, 2]
+        if float(axis @ plan.approach) < 1 - 1e-6:
+            raise TouchRefusedError("touch refused: the approach does not run along the gel axis")
+    lo, hi = np.asarray(workspace.min_xyz), np.asarray(workspace.max_xyz)
+    for name, T in (("standoff", plan.T_base_tcp_standoff), ("approach end", plan.T_base_tcp_end)):
+        p = T[:3, 3]
+        if np.any(p < lo) or np.any(p > hi):
+            raise TouchRefusedError(f"touch refused: {name} TCP {np.round(p, 4).tolist()} outside the workspace box "
+                                    f"{lo.tolist()}..{hi.tolist()}")
+
+
+@dataclass
+class TouchOutcome:
+    """What one guarded touch did."""
+
+    status: Status
+    reference: TactileFrame  # no-contact frame (at the standoff, else at the start)
+    reference_depth: np.ndarray  # [H, W] its radial depth
+    frame: TactileFrame | None = None  # at rest in contact
+    radial_depth: np.ndarray | None = None  # [H, W]
+    deformation_m: float = 0.0  # at capture (the largest seen for early contact)
+    T_base_tcp: np.ndarray | None = None  # arm pose at capture / where it stopped
+    travel_m: float = 0.0  # along the approach from the standoff where the arm stopped
+    press_limit_exceeded: bool = False
+    events: list[str] = field(default_factory=list)
+
+
+@dataclass
+class _Contact:
+    frame: TactileFrame
+    radial: np.ndarray
+    deformation: float
+
+
+class GuardedTouch:
+    """One guarded touch with an arm, a tactile sensor and a depth model (module docstring)."""
+
+    def __init__(self, arm: Any, tactile: Any, depth: TactileDepth, cfg: TouchConfig, workspace: WorkspaceBox,
+                 max_cartesian_speed: float, move_timeout_s: float = 30.0, T_tcp_tactile: np.ndarray | None = None,
+                 on_phase: PhaseHook | None = None) -> None:
+        self.arm, self.tactile, self.depth, self.cfg = arm, tactile, depth, cfg
+        self.workspace, self.max_cartesian_speed = workspace, max_cartesian_speed
+        self.move_timeout_s = move_timeout_s
+        self.T_tcp_tactile = T_tcp_tactile
+        self.on_phase = on_phase
+
+    def _phase(self, name: str) -> None:
+        if self.on_phase is not None:
+            self.on_phase(name)
+
+    def _linear_timeout(self, distance: float, speed: float) -> float:
+        return 1.5 * distance / speed + self.cfg.move_timeout_margin_s
+
+    async def run(self, plan: TouchPlan) -> TouchOutcome:
+        check_plan(plan, self.cfg, self.workspace, self.max_cartesian_speed, self.T_tcp_tactile)
+        cfg = self.cfg
+        start = (await self.arm.state()).T_base_tcp
+        first = await self.tactile.read(cfg.sensor_timeout_s)
+        meter0 = ContactMeter(self.depth, first, cfg)
+        self._phase("standoff")
+        early = await self._monitored(self.arm.move_to_pose(plan.T_base_tcp_standoff, self.move_timeout_s), meter0,
+                                      None)
+        if early is not None:
+            return await self._early(early, meter0, start, plan, "contact during the standoff move")
+        reference = await self._frame_after(time.monotonic_ns())
+        deformation, radial = await asyncio.to_thread(meter0.measure, reference)
+        if deformation > cfg.contact_threshold:
+            return await self._early(_Contact(reference, radial, deformation), meter0, None, plan,
+                                     "contact at the standoff pose")
+        meter = ContactMeter(self.depth, reference, cfg)
+        self._phase("approach")
+        timeout = self._linear_timeout(plan.travel_m, plan.speed_m_s)
+        hit = await self._monitored(self.arm.move_linear(plan.T_base_tcp_end, plan.speed_m_s, timeout), meter,
+                                    plan.T_base_tcp_standoff)
+        out = TouchOutcome("no_contact", reference, meter.reference_depth)
+        if hit is None:
+            out.events.append(f"no contact within {plan.travel_m * 1e3:.1f} mm of travel")
+        else:
+            self._phase("capture")
+            state = await self.arm.state()
+            frame = await self._frame_after(time.monotonic_ns())
+            deformation, radial = await asyncio.to_thread(meter.measure, frame)
+            out.frame, out.radial_depth, out.deformation_m, out.T_base_tcp = frame, radial, deformation, state.T_base_tcp
+            out.travel_m = float((state.T_base_tcp[:3, 3] - plan.T_base_tcp_standoff[:3, 3]) @ plan.approach)
+            if deformation > cfg.contact_threshold:
+                out.status = "contact"
+            else:
+                out.events.append(f"contact seen at {hit.deformation * 1e3:.2f} mm lost at rest "
+                                  f"({deformation * 1e3:.2f} mm)")
+            if deformation > cfg.max_press_depth_m:
+                out.press_limit_exceeded = True
+                out.events.append(f"press {deformation * 1e3:.2f} mm beyond touch.max_press_depth_m "
+                                  f"{cfg.max_press_depth_m * 1e3:.2f} mm")
+        await self._retract(plan)
+        return out
+
+    async def _retract(self, plan: TouchPlan) -> None:
+        self._phase("retract")
+        now = (await self.arm.state()).T_base_tcp
+        d = float(np.linalg.norm(now[:3, 3] - plan.T_base_tcp_standoff[:3, 3]))
+        if d > 1e-5:
+            await self.arm.move_linear(plan.T_base_tcp_standoff, self.cfg.retract_speed_m_s,
+                                       self._linear_timeout(d, self.cfg.retract_speed_m_s))
+
+    async def _early(self, contact: _Contact, meter: ContactMeter, came_from: np.ndarray | None, plan: TouchPlan,
+                     what: str) -> TouchOutcome:
+        """Back off ``standoff_m`` (the way the arm came, else against the approach) and report early contact."""
+        self._phase("retract")
+        now = (await self.arm.state()).T_base_tcp
+        away = -plan.approach if came_from is None else came_from[:3, 3] - now[:3, 3]
+        dist = min(self.cfg.standoff_m, float(np.linalg.norm(away))) if came_from is not None else self.cfg.standoff_m
+        out = TouchOutcome("early_contact", meter.reference, meter.reference_depth, contact.frame, contact.radial,
+                           contact.deformation, now, events=[f"{what} ({contact.deformation * 1e3:.2f} mm)"])
+        if dist > 1e-5:
+            target = now.copy()
+            target[:3, 3] += dist * away / np.linalg.norm(away)
+            await self.arm.move_linear(target, self.cfg.retract_speed_m_s,
+                                       self._linear_timeout(dist, self.cfg.retract_speed_m_s))
+        return out
+
+    async def _frame_after(self, t_ns: int) -> TactileFrame:
+        """The first frame that arrived at or after ``t_ns`` (monotonic), each wait bounded by the sensor timeout."""
+        while True:
+            frame = await self.tactile.read(self.cfg.sensor_timeout_s)
+            if frame.provenance.t_host_ns >= t_ns:
+                return frame
+
+    async def _watch(self, meter: ContactMeter) -> _Contact:
+        while True:
+            frame = await self.tactile.read(self.cfg.sensor_timeout_s)
+            deformation, radial = await asyncio.to_thread(meter.measure, frame)
+            if deformation > self.cfg.contact_threshold:
+                return _Contact(frame, radial, deformation)
+
+    async def _monitored(self, move: Coroutine[Any, Any, Any], meter: ContactMeter,
+                         back_to: np.ndarray | None) -> _Contact | None:
+        """Run ``move`` under the contact monitor: the contact (arm stopped), or None when the move ended first.
+        When the monitor fails (silent sensor, bad frame) the arm is stopped, moved back to ``back_to``
+        (if given) and the error raised."""
+        move_task = asyncio.ensure_future(move)
+        watch = asyncio.ensure_future(self._watch(meter))
+        try:
+            done, _ = await asyncio.wait({move_task, watch}, return_when=asyncio.FIRST_COMPLETED)
+        except asyncio.CancelledError:
+            await asyncio.shield(self._stop_and_reap(move_task, watch))
+            raise
+        if watch not in done:
+            watch.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await watch
+            move_task.result()  # the move's own error (fault, refusal, timeout) propagates
+            return None
+        await self._stop_and_reap(move_task, None)
+        exc = watch.exception()
+        if exc is None:
+            return watch.result()
+        if back_to is not None:
+            await self._back_after_failure(back_to)
+        if isinstance(exc, DeviceTimeoutError):
+            raise TactileSilentError(f"tactile '{meter.sensor}': no frame for {self.cfg.sensor_timeout_s:.2f} s "
+                                     f"during a touch motion; arm stopped") from exc
+        raise exc
+
+    async def _stop_and_reap(self, move_task: asyncio.Future, watch: asyncio.Future | None) -> None:
+        """Stop the arm, then collect the move (an arm fault is raised; the stop's own error is expected)."""
+        try:
+            await self.arm.stop()
+        finally:
+            if watch is not None:
+                watch.cancel()
+            results = await asyncio.gather(move_task, *([watch] if watch else []), return_exceptions=True)
+        if isinstance(results[0], ArmFaultError):
+            raise results[0]
+
+    async def _back_after_failure(self, back_to: np.ndarray) -> None:
+        """After a monitor failure: move back to where the monitored move started, when not in fault."""
+        now = (await self.arm.state()).T_base_tcp
+        d = float(np.linalg.norm(now[:3, 3] - back_to[:3, 3]))
+        if d > 1e-5:
+            await self.arm.move_linear(back_to, self.cfg.retract_speed_m_s,
+                                       self._linear_timeout(d, self.cfg.retract_speed_m_s))
+
+
+async def guarded_touch(arm: Any, tactile: Any, depth: TactileDepth, plan: TouchPlan, cfg: TouchConfig,
+                        workspace: WorkspaceBox, max_cartesian_speed: float, **kw: Any) -> TouchOutcome:
+    """One guarded touch (module docstring); ``kw``: move_timeout_s, T_tcp_tactile, on_phase."""
+    return await GuardedTouch(arm, tactile, depth, cfg, workspace, max_cartesian_speed, **kw).run(plan)
