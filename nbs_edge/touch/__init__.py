@@ -8,6 +8,11 @@ guarded approach.
 - ``raster``       a z-buffer of that mesh in a pinhole camera
 - ``camera``       the touch camera behind the gel
 - ``measure``      the whole chain for one touch: ``measure_touch`` -> ``TouchMeasurement``
+- ``candidates``   surface points on the object's Gaussians, touch poses, reachability (``TouchPlanner``)
+- ``selection``    fisher-touch (depth-only FisherRF of touch cameras on object Gaussians), random-touch, none
+- ``contact``      the contact monitor's deformation measure against a no-contact reference
+- ``guarded``      the guarded approach: plan checks, standoff, approach until contact, capture, retract
 
-Pure functions on arrays and camera models, except the guarded approach, which drives HAL objects.
+Pure functions on arrays, camera models and Gaussians, except ``guarded``, which drives objects that
+follow the HAL ``Arm`` and ``TactileSensor`` Protocols (asyncio, no device classes named).
 """
