@@ -11,14 +11,13 @@ the view scorer, ``fisher.selection.FisherStrategy`` with depth-only weights and
 the whole model (RGB + object channel); its scores must equal the touch scorer's. Target: 20
 candidates within 1 s at 10k Gaussians.
 
-Writes ``bench/results/touch_selection.json`` (figures, commit, load average). The full protocol of
+Writes ``bench/results/touch_selection.json`` (one row: figures, commit, load average). The full protocol of
 ``python -m bench.touch`` (scenes x strategies x seeds, ``bench/results/touch.json``) is not built yet.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import time
@@ -28,7 +27,7 @@ import torch
 from rich.console import Console
 from rich.table import Table
 
-from bench.common import RESULTS_DIR, median, set_threads
+from bench.common import median, set_threads, write_results
 from nbs_edge.config import FisherConfig, NbsConfig
 from nbs_edge.fisher.params import GaussianParams
 from nbs_edge.fisher.scoring import HTrain
@@ -188,12 +187,7 @@ def main(argv: list[str] | None = None) -> dict:
         ap.error("the full touch protocol (scenes x strategies x seeds) is not built yet; use --quick")
     console = Console()
     result = quick(args, console)
-    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
-    path = RESULTS_DIR / "touch_selection.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2) + "\n")
-    tmp.replace(path)
-    console.print(f"wrote {path}")
+    console.print(f"wrote {write_results('touch_selection', [result])}")
     return result
 
 

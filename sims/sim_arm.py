@@ -231,12 +231,16 @@ class SimArm(DeviceBase):
         T = check_pose(T_base_tcp, f"arm '{self.device_id}': T_base_tcp")
         self._check_can_move()
         self._check_workspace(T)
+        return await self._execute_joint(await self._solve(T), timeout)
+
+    async def _solve(self, T: np.ndarray) -> np.ndarray:
+        """IK of the TCP target seeded at the current joints: q [7], or DeviceOperationError (unreachable)."""
         res = await asyncio.to_thread(self.kin.ik, T[None], self._q[None])
         if not bool(res.feasible[0]):
             raise DeviceOperationError(
                 f"arm '{self.device_id}': target {np.round(T[:3, 3], 4).tolist()} is unreachable "
                 f"(best IK: {res.err_pos[0] * 1000:.1f} mm, {np.rad2deg(res.err_rot[0]):.2f} deg off)")
-        return await self._execute_joint(res.q[0], timeout)
+        return res.q[0]
 
     def move_duration(self, q_target: np.ndarray) -> float:
         """Seconds the move from the current joints to ``q_target`` takes (see module docstring)."""
@@ -251,11 +255,7 @@ class SimArm(DeviceBase):
                                        f"(0, {self.max_cartesian_speed}] m/s; not moving")
         self._check_can_move()
         self._check_workspace(T)
-        goal = await asyncio.to_thread(self.kin.ik, T[None], self._q[None])
-        if not bool(goal.feasible[0]):
-            raise DeviceOperationError(
-                f"arm '{self.device_id}': target {np.round(T[:3, 3], 4).tolist()} is unreachable "
-                f"(best IK: {goal.err_pos[0] * 1000:.1f} mm off); not moving")
+        await self._solve(T)  # an unreachable end is refused before the line is sampled
         T0 = self.kin.fk(self._q[None])[0]
         dist = float(np.linalg.norm(T[:3, 3] - T0[:3, 3]))
         angle = float(np.linalg.norm(matrix_to_axis_angle(T0[:3, :3].T @ T[:3, :3])))
