@@ -125,6 +125,7 @@ def test_no_contact_within_the_travel_retracts_and_reports():
 
 def test_contact_during_the_standoff_move_stops_and_backs_off():
     rig = Rig()
+    rig.arm.joint_speed = rig.arm.joint_speed / rig.cfg.sim.move_speed_scale  # Gen3 speeds: frames come mid-move
 
     async def scenario():
         async with rig.arm, rig.tactile:
