@@ -431,6 +431,8 @@ class TouchConfig(Section):
         0.1, gt=0, description="bound on contact -> arm at rest (frame period + detection + stop); a speed whose "
         "press after that time would exceed max_press_depth_m is refused before sending")
     sensor_timeout_s: float = Field(0.25, gt=0, description="tactile silent this long during a touch motion: stop")
+    frame_timeout_s: float = Field(1.0, gt=0, description="wait at most this long for a reference or capture frame "
+                                   "(arm at rest)")
     move_timeout_margin_s: float = Field(2.0, gt=0, description="touch move timeout = duration * 1.5 + this")
     table_clearance_m: float = Field(0.01, ge=0, description="gel at contact at least this far above the table")
     roll_samples: int = Field(4, gt=0, description="rolls about the gel axis tried for reachability")

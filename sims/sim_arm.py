@@ -16,8 +16,8 @@
   ~0.1 mm of the line); an unreachable sample or a joint jump between samples (an IK branch change)
   refuses the move. It always runs in real time, even with ``sim.realtime_moves`` off, so that a
   contact monitor can stop it part-way.
-- ``stop()`` halts a move where it is (the move raises DeviceOperationError); ``emergency_stop()``
-  also latches ESTOP: moves raise ArmFaultError until ``clear_faults()``.
+- ``stop()`` halts a move where it is (the move raises DeviceOperationError), also one still being
+  planned (IK); ``emergency_stop()`` also latches ESTOP: moves raise ArmFaultError until ``clear_faults()``.
 - Fault injection (supervisor HIL tests): :meth:`fail_next_move` refuses the next move;
   :meth:`fault_during_next_move` raises a fault part-way through it (the arm stops there, FAULT
   latches until ``clear_faults()``).
@@ -94,6 +94,7 @@ class SimArm(DeviceBase):
         self._faults: tuple[str, ...] = ()
         self._moving = False
         self._abort: str | None = None  # "stop" | "estop" while a move is being aborted
+        self._stops = 0  # stop() / emergency_stop() calls: one while a move is being planned cancels it
         self._fail_next: str | None = None
         self._fault_at: tuple[float, str] | None = None
         self._task: asyncio.Task[None] | None = None
@@ -195,7 +196,8 @@ class SimArm(DeviceBase):
 
     # ------------------------------------------------------------------ motion
 
-    def _check_can_move(self) -> None:
+    def _check_can_move(self) -> int:
+        """Refuse a move now (fault latched, move running, injected failure); else the stop count to pass on."""
         self._require_connected()
         if self._mode in (ArmMode.ESTOP, ArmMode.FAULT):
             raise ArmFaultError(f"arm '{self.device_id}': {self._mode} latched ({', '.join(self._faults) or 'no detail'}); "
@@ -205,6 +207,7 @@ class SimArm(DeviceBase):
         if self._fail_next is not None:
             reason, self._fail_next = self._fail_next, None
             raise DeviceOperationError(f"arm '{self.device_id}': move refused: {reason}")
+        return self._stops
 
     def _check_workspace(self, T_base_tcp: np.ndarray) -> None:
         p = T_base_tcp[:3, 3]
@@ -218,20 +221,20 @@ class SimArm(DeviceBase):
         q = np.asarray(q, dtype=np.float64)
         if q.shape != (7,) or not np.all(np.isfinite(q)):
             raise DataError(f"arm '{self.device_id}': joint target must be 7 finite values, got shape {q.shape}")
-        self._check_can_move()
+        stops = self._check_can_move()
         if not self.kin.within_limits(q[None])[0]:
             lo, hi = self.kin.joint_limits[:, 0], self.kin.joint_limits[:, 1]
             bad = [i + 1 for i in range(7) if not lo[i] <= q[i] <= hi[i]]
             raise DeviceOperationError(f"arm '{self.device_id}': joint target outside the limits (joints {bad})")
         self._check_workspace(self.kin.fk(q[None])[0])
-        return await self._execute_joint(q, timeout)
+        return await self._execute_joint(q, timeout, stops)
 
     async def move_to_pose(self, T_base_tcp: np.ndarray, timeout: float) -> ArmState:
         """Move the TCP (end_effector_link) to ``T_base_tcp`` (4, 4) via IK seeded at the current joints."""
         T = check_pose(T_base_tcp, f"arm '{self.device_id}': T_base_tcp")
-        self._check_can_move()
+        stops = self._check_can_move()
         self._check_workspace(T)
-        return await self._execute_joint(await self._solve(T), timeout)
+        return await self._execute_joint(await self._solve(T), timeout, stops)
 
     async def _solve(self, T: np.ndarray) -> np.ndarray:
         """IK of the TCP target seeded at the current joints: q [7], or DeviceOperationError (unreachable)."""
@@ -253,7 +256,7 @@ class SimArm(DeviceBase):
         if not (math.isfinite(speed) and 0 < speed <= self.max_cartesian_speed + 1e-12):
             raise DeviceOperationError(f"arm '{self.device_id}': Cartesian speed {speed_m_s} m/s outside "
                                        f"(0, {self.max_cartesian_speed}] m/s; not moving")
-        self._check_can_move()
+        stops = self._check_can_move()
         self._check_workspace(T)
         await self._solve(T)  # an unreachable end is refused before the line is sampled
         T0 = self.kin.fk(self._q[None])[0]
@@ -277,18 +280,23 @@ class SimArm(DeviceBase):
             u = min(max(t / duration, 0.0), 1.0) if duration > 0 else 1.0
             return np.array([np.interp(u, s, q_path[:, j]) for j in range(7)])
 
-        return await self._execute(at, duration, timeout, q_path[-1], realtime=True)
+        return await self._execute(at, duration, timeout, q_path[-1], True, stops)
 
-    async def _execute_joint(self, q_target: np.ndarray, timeout: float) -> ArmState:
+    async def _execute_joint(self, q_target: np.ndarray, timeout: float, stops: int) -> ArmState:
         q0 = self._q.copy()
         dq = q_target - q0
         duration = self.move_duration(q_target)
         return await self._execute(lambda t: q0 + smooth_step(t / duration if duration > 0 else 1.0) * dq,
-                                   duration, timeout, q_target, self.realtime)
+                                   duration, timeout, q_target, self.realtime, stops)
 
     async def _execute(self, at: Callable[[float], np.ndarray], duration: float, timeout: float,
-                       q_target: np.ndarray, realtime: bool) -> ArmState:
-        """Run the joint profile ``at(t)`` (t in s, 0..duration) with timeouts, aborts and injected faults."""
+                       q_target: np.ndarray, realtime: bool, stops: int) -> ArmState:
+        """Run the joint profile ``at(t)`` (t in s, 0..duration) with timeouts, aborts and injected faults;
+        a stop since ``stops`` was counted (while the move was planned) cancels it before it starts."""
+        if self._stops != stops:
+            if self._mode == ArmMode.ESTOP:
+                raise ArmFaultError(f"arm '{self.device_id}': emergency stop before the move started")
+            raise DeviceOperationError(f"arm '{self.device_id}': move stopped before it started")
         fault, self._fault_at = self._fault_at, None
         end_s = min(duration, timeout)  # profile time at which the move ends
         if fault is not None:
@@ -345,8 +353,9 @@ class SimArm(DeviceBase):
         self._sync_world()
 
     async def stop(self) -> None:
-        """Halt a move where it is (no latch)."""
+        """Halt a move where it is, or cancel one being planned (no latch)."""
         self._require_connected()
+        self._stops += 1
         if self._moving:
             self._abort = "stop"
         await asyncio.sleep(0)
@@ -354,6 +363,7 @@ class SimArm(DeviceBase):
     async def emergency_stop(self) -> None:
         """Halt now and latch ESTOP until clear_faults()."""
         self._require_connected()
+        self._stops += 1
         if self._moving:
             self._abort = "estop"
         self._mode = ArmMode.ESTOP

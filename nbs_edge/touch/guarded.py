@@ -18,7 +18,7 @@ sensor silent for ``sensor_timeout_s`` during a monitored move stops the arm and
 :class:`TactileSilentError` (during the approach after retracting to the standoff); a bad frame
 does the same with its DataError; an arm fault propagates without another move. Cancelling the
 routine stops the arm first. Frames for the reference and the capture are taken after the arm has
-arrived or stopped.
+arrived or stopped (waiting at most ``frame_timeout_s``; the arm is at rest then).
 
 Works with any objects that follow the HAL ``Arm`` (with ``move_linear``) and ``TactileSensor``
 Protocols; the depth model gives the radial depth of each frame (``touch.depth_model``).
@@ -45,6 +45,7 @@ from nbs_edge.touch.contact import ContactMeter
 from nbs_edge.touch.depth_model import TactileDepth
 
 Status = Literal["contact", "no_contact", "early_contact"]
+STOP_REPEAT_S = 0.05
 PhaseHook = Callable[[str], None]
 
 
@@ -167,7 +168,7 @@ class GuardedTouch:
         check_plan(plan, self.cfg, self.workspace, self.max_cartesian_speed, self.T_tcp_tactile)
         cfg = self.cfg
         start = (await self.arm.state()).T_base_tcp
-        first = await self.tactile.read(cfg.sensor_timeout_s)
+        first = await self.tactile.read(cfg.frame_timeout_s)
         meter0 = ContactMeter(self.depth, first, cfg)
         self._phase("standoff")
         early = await self._monitored(self.arm.move_to_pose(plan.T_base_tcp_standoff, self.move_timeout_s), meter0,
@@ -231,9 +232,9 @@ class GuardedTouch:
         return out
 
     async def _frame_after(self, t_ns: int) -> TactileFrame:
-        """The first frame that arrived at or after ``t_ns`` (monotonic), each wait bounded by the sensor timeout."""
+        """The first frame that arrived at or after ``t_ns`` (monotonic), each wait bounded by ``frame_timeout_s``."""
         while True:
-            frame = await self.tactile.read(self.cfg.sensor_timeout_s)
+            frame = await self.tactile.read(self.cfg.frame_timeout_s)
             if frame.provenance.t_host_ns >= t_ns:
                 return frame
 
@@ -274,9 +275,15 @@ class GuardedTouch:
         raise exc
 
     async def _stop_and_reap(self, move_task: asyncio.Future, watch: asyncio.Future | None) -> None:
-        """Stop the arm, then collect the move (an arm fault is raised; the stop's own error is expected)."""
+        """Stop the arm until the move has ended (a stop that reaches the arm while the move is still being
+        planned or sent may be lost, so it is repeated every ``STOP_REPEAT_S``), then collect the move: an
+        arm fault is raised; the stop's own error is expected."""
         try:
             await self.arm.stop()
+            while not move_task.done():
+                await asyncio.wait({move_task}, timeout=STOP_REPEAT_S)
+                if not move_task.done():
+                    await self.arm.stop()
         finally:
             if watch is not None:
                 watch.cancel()

@@ -13,7 +13,7 @@ from nbs_edge import registry
 from nbs_edge.config import ArmConfig, NbsConfig
 from nbs_edge.drivers.kinova.limits import MotionRefusedError
 from nbs_edge.drivers.kinova.proto import pb
-from nbs_edge.errors import DeviceOperationError, DeviceTimeoutError
+from nbs_edge.errors import ArmFaultError, DeviceOperationError, DeviceTimeoutError
 from nbs_edge.sims.replay import McapReplayArm
 from tests.kinova.conftest import twin_and_client
 from tests.recording.session_builder import build_session
@@ -70,7 +70,9 @@ def test_stop_halts_it_part_way_on_the_line():
             target = start.copy()
             target[2, 3] -= 0.04
             move = asyncio.create_task(arm.move_linear(target, 0.02, timeout=10.0))
-            await asyncio.sleep(0.8)
+            while (await arm.read(2.0)).T_base_tcp[2, 3] > start[2, 3] - 1e-4:  # planned (IK), now moving
+                pass
+            await asyncio.sleep(0.3)
             await arm.stop()
             with pytest.raises(DeviceOperationError, match="stopped"):
                 await move
@@ -78,7 +80,32 @@ def test_stop_halts_it_part_way_on_the_line():
 
     start, now = run(scenario())
     moved = start[2, 3] - now[2, 3]
-    assert 0.003 < moved < 0.03 and np.linalg.norm(now[:2, 3] - start[:2, 3]) < 2e-4
+    assert 0.004 < moved < 0.03 and np.linalg.norm(now[:2, 3] - start[:2, 3]) < 2e-4
+
+
+def test_a_stop_while_the_move_is_planned_cancels_it():
+    async def scenario():
+        async with sim_arm() as arm:
+            q0 = arm.joint_positions
+            target = (await arm.state()).T_base_tcp
+            target[2, 3] -= 0.03
+            move = asyncio.create_task(arm.move_linear(target, 0.02, timeout=10.0))
+            await asyncio.sleep(0)  # the move is solving its IK in a worker thread
+            await arm.stop()
+            with pytest.raises(DeviceOperationError, match="stopped before it started"):
+                await move
+            assert np.array_equal(arm.joint_positions, q0)
+            move = asyncio.create_task(arm.move_to_pose(target, timeout=10.0))
+            await asyncio.sleep(0)
+            await arm.emergency_stop()
+            with pytest.raises(ArmFaultError, match="emergency stop"):
+                await move
+            assert np.array_equal(arm.joint_positions, q0)
+            await arm.clear_faults()
+            await arm.move_linear(target, 0.05, timeout=10.0)  # a later move is not affected
+            assert abs((await arm.state()).T_base_tcp[2, 3] - target[2, 3]) < 1e-3
+
+    run(scenario())
 
 
 def test_refused_before_moving_and_timeout():
