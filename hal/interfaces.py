@@ -69,6 +69,16 @@ class Arm(Device, Protocol):
 
     async def move_joints(self, q: np.ndarray, timeout: float) -> ArmState: ...
 
+    async def move_linear(self, T_base_tcp: np.ndarray, speed_m_s: float, timeout: float) -> ArmState:
+        """The TCP on a straight Cartesian line to ``T_base_tcp`` [4, 4] at ``speed_m_s`` (m/s).
+
+        Refused before anything moves (DeviceOperationError) above the arm's Cartesian speed cap,
+        outside the workspace box or when the line is unreachable; ``stop()`` halts it part-way (the
+        call then raises DeviceOperationError); a move longer than ``timeout`` stops and raises
+        DeviceTimeoutError.
+        """
+        ...
+
     async def stop(self) -> None: ...
 
     async def emergency_stop(self) -> None: ...

@@ -287,6 +287,17 @@ class KortexArm(DeviceBase):
             raise
         return await self._settled_state()
 
+    async def move_linear(self, T_base_tcp: np.ndarray, speed_m_s: float, timeout: float) -> ArmState:
+        """ReachPose with a Cartesian speed constraint (limits checked by the client before sending)."""
+        client = self._client()
+        self._check_not_faulted()
+        try:
+            await self._io(client.move_linear(np.asarray(T_base_tcp, dtype=np.float64), speed_m_s, timeout))
+        except KortexArmFault:
+            self._arm_state = pb.ARMSTATE_IN_FAULT
+            raise
+        return await self._settled_state()
+
     async def stop(self) -> None:
         await self._io(self._client().stop())
 

@@ -77,3 +77,20 @@ def test_emergency_stop_latches_until_cleared(arm_factory):
             assert not (await arm.state()).in_fault
 
     run(scenario())
+
+
+def test_move_linear_to_the_current_pose_completes_and_an_absurd_speed_is_refused(arm_factory):
+    async def scenario():
+        async with made(arm_factory) as arm:
+            await arm.connect()
+            s = await arm.state()
+            after = await asyncio.wait_for(arm.move_linear(s.T_base_tcp, 0.02, timeout=20.0), 30.0)
+            assert np.linalg.norm(after.T_base_tcp[:3, 3] - s.T_base_tcp[:3, 3]) < 0.01
+            T = s.T_base_tcp.copy()
+            T[2, 3] += 0.02
+            with pytest.raises(DeviceOperationError):
+                await asyncio.wait_for(arm.move_linear(T, 100.0, timeout=10.0), 30.0)  # above every speed cap
+            now = await arm.state()
+            assert np.linalg.norm(now.T_base_tcp[:3, 3] - s.T_base_tcp[:3, 3]) < 0.01  # refused before moving
+
+    run(scenario())
