@@ -18,7 +18,10 @@ from pathlib import Path
 from setuptools import Extension
 
 KERNEL_NAME = "nbs_edge.splat._raster_kernel"
-KERNEL_SOURCES = ["nbs_edge/splat/csrc/raster.c"]
+KERNEL_SOURCES = [f"nbs_edge/splat/csrc/{name}.c" for name in (
+    "raster", "composite_blocks_base", "composite_blocks_avx2", "composite_blocks_v4", "gram", "project", "sh", "binning",
+    "raster_v1")]
+KERNEL_HEADERS = [f"nbs_edge/splat/csrc/{name}" for name in ("nbs_common.h", "tile.h", "composite_blocks.c")]
 # -fno-wrapv undoes the -fwrapv of CPython's CFLAGS: with it GCC vectorises the pixel loops ~3.5x worse
 BASE_FLAGS = ["-O3", "-std=c11", "-fno-wrapv", "-fopenmp-simd", "-fno-math-errno", "-fno-trapping-math",
               "-ffp-contract=off"]
@@ -57,5 +60,5 @@ def kernel_flags() -> tuple[list[str], list[str]]:
 
 def extension_modules() -> list[Extension]:
     compile_flags, link_flags = kernel_flags()
-    return [Extension(KERNEL_NAME, sources=KERNEL_SOURCES, extra_compile_args=compile_flags,
+    return [Extension(KERNEL_NAME, sources=KERNEL_SOURCES, depends=KERNEL_HEADERS, extra_compile_args=compile_flags,
                       extra_link_args=link_flags, py_limited_api=False)]

@@ -69,7 +69,8 @@ def compute_hessian(params: GaussianParams, camera: RasterCamera, method: str = 
     if method == "exact":
         return exact_hessian(params, camera, variant, background)
     if method == "gram":
-        return exact_hessian(params, camera, variant, background, gram_fn=kernel_gram_fn(), name="gram")
+        return exact_hessian(params, camera, variant, background, gram_fn=kernel_gram_fn(), name="gram",
+                             prepare_backend="kernel")
     if method == "hutchinson":
         return hutchinson_hessian(params, camera, probes, variant, background, backend, generator)
     if method == "bruteforce":
@@ -105,7 +106,7 @@ def _detached(camera: RasterCamera) -> RasterCamera:
 def analytic_jacobian(params: GaussianParams, camera: RasterCamera) -> tuple[Tensor, Projection]:
     """Closed-form J [N, 7, 11] (``fisher.jacobian``) and the projection, as ``projection_jacobian``."""
     with torch.no_grad():
-        proj = prepare(params.means, params.quats, params.scales, _detached(camera)).proj
+        proj = prepare(params.means, params.quats, params.scales, params.opacities, _detached(camera)).proj
         J = analytic_projection_jacobian(params.means, params.quats, params.scales, camera.viewmat, camera.K,
                                          camera.width, camera.height, camera.near, camera.far)
     return J, proj
@@ -123,7 +124,7 @@ def projection_jacobian(params: GaussianParams, camera: RasterCamera) -> tuple[T
     scales = params.scales.clone().requires_grad_(True)
     quats = params.quats.clone().requires_grad_(True)
     with torch.enable_grad():
-        proj = prepare(means, quats, scales, _detached(camera)).proj
+        proj = prepare(means, quats, scales, params.opacities, _detached(camera)).proj
         outs = [proj.means2d[:, 0], proj.means2d[:, 1], proj.conics[:, 0], proj.conics[:, 1], proj.conics[:, 2],
                 proj.depths]
         N = means.shape[0]
@@ -164,15 +165,20 @@ def _diag_jtgj(G: Tensor, J: Tensor) -> Tensor:
 
 
 def exact_hessian(params: GaussianParams, camera: RasterCamera, variant: str = "per_channel",
-                  background: Tensor | None = None, gram_fn: GramFn = gram_torch, name: str = "exact") -> ViewHessian:
-    """Exact diagonals from s-space Grams and the projection Jacobian: H = diag(J^T G J)."""
+                  background: Tensor | None = None, gram_fn: GramFn = gram_torch, name: str = "exact",
+                  prepare_backend: str = "torch") -> ViewHessian:
+    """Exact diagonals from s-space Grams and the projection Jacobian: H = diag(J^T G J).
+
+    ``prepare_backend``: ``splat.prepare``'s backend for projection and binning (``kernel`` with the kernel's
+    Gram mode, ``torch`` keeps the parameters' dtype)."""
     N, C = params.num_gaussians, params.channels
     P = GEOMETRY_WIDTH + C
     zeros = params.means.new_zeros(N, P)
     if N == 0:
         return ViewHessian(zeros, zeros.clone(), name)
     with torch.no_grad():
-        prep = prepare(params.means, params.quats, params.scales, _detached(camera))
+        prep = prepare(params.means, params.quats, params.scales, params.opacities, _detached(camera),
+                       prepare_backend)
         proj, bins = prep.proj, prep.bins
         J = projection_jacobian_cm(params.means, params.quats, params.scales, camera.viewmat, camera.K,
                                    camera.width, camera.height, camera.near, camera.far)

@@ -1,5 +1,6 @@
-"""Tile binning: one (tile, Gaussian) intersection per tile a Gaussian's 3-sigma square touches,
-sorted by tile then depth. Vectorised (repeat_interleave + sort), no Python loop."""
+"""Tile binning: one (tile, Gaussian) intersection per tile a Gaussian's footprint rectangle touches,
+sorted by tile then depth. Vectorised (repeat_interleave + sort), no Python loop; the reference of the
+native binning (``csrc/binning.c``, same result bit for bit)."""
 
 from __future__ import annotations
 
@@ -22,6 +23,9 @@ class TileBins:
     tiles_y: int
     width: int
     height: int
+    # the transpose, from the native binning only: Gaussian g owns rows gauss_rows[gauss_offsets[g]:gauss_offsets[g+1]]
+    gauss_offsets: Tensor | None = None  # [N + 1] int32
+    gauss_rows: Tensor | None = None  # [M] int32
 
     @property
     def num_intersections(self) -> int:
@@ -33,19 +37,20 @@ def tile_grid(width: int, height: int, tile: int = TILE_SIZE) -> tuple[int, int]
 
 
 def bin_gaussians(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, height: int,
-                  tile: int = TILE_SIZE) -> TileBins:
-    """means2d [N,2], radii [N] int (0 = culled), depths [N] -> TileBins (no gradients)."""
+                  tile: int = TILE_SIZE, extents: Tensor | None = None) -> TileBins:
+    """means2d [N,2], radii [N] int (0 = culled), depths [N], extents [N, 2] footprint half-widths in px
+    (None: the square of half-width radii) -> TileBins (no gradients)."""
     tiles_x, tiles_y = tile_grid(width, height, tile)
     device = means2d.device
     with torch.no_grad():
         vis = torch.nonzero(radii > 0).squeeze(1)
         order = vis[torch.argsort(depths[vis], stable=True)]  # front to back
         m = means2d[order].float()
-        r = radii[order].float()
-        tx0 = torch.clamp(torch.floor((m[:, 0] - r) / tile), 0, tiles_x)
-        tx1 = torch.clamp(torch.floor((m[:, 0] + r) / tile + 1), 0, tiles_x)
-        ty0 = torch.clamp(torch.floor((m[:, 1] - r) / tile), 0, tiles_y)
-        ty1 = torch.clamp(torch.floor((m[:, 1] + r) / tile + 1), 0, tiles_y)
+        e = (radii[order].float()[:, None].expand(-1, 2) if extents is None else extents[order].float())
+        tx0 = torch.clamp(torch.floor((m[:, 0] - e[:, 0]) / tile), 0, tiles_x)
+        tx1 = torch.clamp(torch.floor((m[:, 0] + e[:, 0]) / tile + 1), 0, tiles_x)
+        ty0 = torch.clamp(torch.floor((m[:, 1] - e[:, 1]) / tile), 0, tiles_y)
+        ty1 = torch.clamp(torch.floor((m[:, 1] + e[:, 1]) / tile + 1), 0, tiles_y)
         wx = tx1 - tx0
         counts = (wx * (ty1 - ty0)).to(torch.int32)
         total = int(counts.sum())

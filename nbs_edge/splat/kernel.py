@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import ctypes
 import importlib.machinery
+import logging
 import math
 import os
 from collections.abc import Iterator
@@ -30,20 +31,40 @@ from nbs_edge.splat.binning import TILE_SIZE, TileBins
 from nbs_edge.splat.reference import ALPHA_MAX, ALPHA_MIN, T_STOP
 from nbs_edge.splat.types import GramStats
 
+_log = logging.getLogger(__name__)
 ROW_FIXED = 6  # == KernelConstants.row_fixed (checked at load): mean2d (2), conic (3), opacity (1), features
 GRAM_ROW = 21 + 28  # == KernelConstants.gram_row (checked at load): upper triangles of a 6x6 and a 7x7
 
 LIB_STEM = "_raster_kernel"
-ABI_VERSION = 2  # nbs_raster_abi_version of the raster.c this module is written for
+ABI_VERSION = 4  # nbs_raster_abi_version of the raster.c this module is written for
 _lib: ctypes.CDLL | None = None
 _error: str | None = None
 _loaded = False
 
-_i, _p = ctypes.c_int, ctypes.c_void_p
-_COMMON = [_i, _i, _i, _i, _p, _p, _p, _p, _p, _p, _i]
-_FORWARD_ARGS = _COMMON + [_p, _p, _p, _i]
-_BACKWARD_ARGS = _COMMON + [_p, _p, _p, _p, _p, _i]
-_GRAM_ARGS = _COMMON + [_p, _i, _p, _i]
+_i, _p, _f = ctypes.c_int, ctypes.c_void_p, ctypes.c_float
+_COMMON = [_i, _i, _i, _i, _p, _p, _p, _p, _p, _p, _i]  # W, H, tiles x, y, bins (2), Gaussians (4), D
+_FORWARD_ARGS = [_i] + _COMMON + [_p, _p, _p, _i]  # N first
+_BACKWARD_ARGS = [_i] + _COMMON + [_p, _p, _p, _p, _p, _i]
+_GRAM_ARGS = [_i] + _COMMON + [_p, _i, _p, _i]
+_VIEW = [_p, _p, _i, _i, _f, _f, _f]  # viewmat [16], intrinsics (fx, fy, cx, cy), W, H, near, far, eps2d
+# name: (argument types, result type); csrc/*.c
+SIGNATURES: dict[str, tuple[list, type | None]] = {
+    "nbs_raster_forward": (_FORWARD_ARGS, _i),
+    "nbs_raster_backward": (_BACKWARD_ARGS, _i),
+    "nbs_raster_gram": (_GRAM_ARGS, _i),
+    "nbs_raster_v1_forward": (_COMMON + [_p, _p, _p, _i], _i),  # round 1 (csrc/raster_v1.c): no N
+    "nbs_raster_v1_backward": (_COMMON + [_p, _p, _p, _p, _p, _i], _i),
+    "nbs_project_forward": ([_i, _p, _p, _p, _p, *_VIEW, _p, _p, _p, _p, _p, _p, _i], _i),
+    "nbs_project_backward": ([_i, _p, _p, _p, _p, *_VIEW, _p, _p, _p, _p, _p, _p, _p, _p, _i], _i),
+    "nbs_sh_forward": ([_i, _i, _i, _p, _p, _p, _p, _p, _i], None),
+    "nbs_sh_backward": ([_i, _i, _i, _p, _p, _p, _p, _p, _p, _p, _p, _p, _i], _i),
+    "nbs_bin_count": ([_i, _p, _p, _p, _i, _i, _p, _p], ctypes.c_int64),
+    "nbs_bin_fill": ([_i, _p, _p, _p, _p, _i, _i, _p, _p, _p, _p, _p, _p, _p], _i),
+    "nbs_reduce_rows": ([_i, _i, _p, _p, _p, _p, _i], None),
+    "nbs_raster_openmp_threads": ([], _i),
+    "nbs_raster_simd_level": ([], _i),
+}
+SIMD_LEVELS = ("portable", "AVX2", "AVX-512 (x86-64-v4)")
 GRAM_VARIANTS = ("per_channel", "channel_sum")
 
 
@@ -108,16 +129,32 @@ def _load() -> ctypes.CDLL | None:
         if mismatch is not None:
             _error = f"{path}: {mismatch}; rebuild with `pip install -e .`"
             return None
-        for name, args in (("nbs_raster_forward", _FORWARD_ARGS), ("nbs_raster_backward", _BACKWARD_ARGS),
-                           ("nbs_raster_gram", _GRAM_ARGS)):
+        for name, (args, result) in SIGNATURES.items():
             fn = getattr(lib, name)
-            fn.argtypes, fn.restype = args, ctypes.c_int
-        lib.nbs_raster_openmp_threads.restype = ctypes.c_int
+            fn.argtypes, fn.restype = args, result
     except (OSError, AttributeError, ValueError) as exc:
         _error = f"{path}: {exc}"
         return None
     _lib = lib
+    level = simd_level()
+    log = _log.info if level > 0 else _log.warning
+    log("nbs_edge.splat kernel: %s inner loops%s", SIMD_LEVELS[level],
+        "" if level > 0 else " (no AVX2 on this CPU, or a build without SIMD clones: slower, same results)")
     return lib
+
+
+def library() -> ctypes.CDLL:
+    """The loaded library, or RuntimeError saying why it is unavailable."""
+    lib = _load()
+    if lib is None:
+        raise RuntimeError(f"compiled raster kernel unavailable: {_error}")
+    return lib
+
+
+def simd_level() -> int:
+    """Which clone of the hot loops runs: 0 portable, 1 AVX2, 2 AVX-512 (index into SIMD_LEVELS)."""
+    lib = _lib if _lib is not None else _load()
+    return int(lib.nbs_raster_simd_level()) if lib is not None else 0
 
 
 def available() -> bool:
@@ -176,13 +213,22 @@ def _common_args(bins: TileBins, tensors: tuple[Tensor, ...], D: int) -> list:
     return [bins.width, bins.height, bins.tiles_x, bins.tiles_y, *(_ptr(t) for t in tensors), D]
 
 
+def reduce_rows(bins: TileBins, rows: Tensor, N: int) -> Tensor:
+    """Per-Gaussian sums [N, L] of per-intersection rows [M, L] (float32): in C over the bins' per-Gaussian
+    row lists when the native binning made them, else ``index_add_`` (torch binning, round 1's path)."""
+    if bins.gauss_rows is None:
+        return torch.zeros(N, rows.shape[1], dtype=torch.float32).index_add_(0, bins.isect_gauss.long(), rows)
+    out = torch.empty(N, rows.shape[1], dtype=torch.float32)
+    library().nbs_reduce_rows(N, rows.shape[1], _ptr(bins.gauss_offsets), _ptr(bins.gauss_rows), _ptr(rows),
+                              _ptr(out), kernel_threads())
+    return out
+
+
 class _CompositeFunction(torch.autograd.Function):
     @staticmethod
     def forward(ctx, means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tensor,
-                bins: TileBins) -> tuple[Tensor, Tensor]:
-        lib = _load()
-        if lib is None:
-            raise RuntimeError(f"compiled raster kernel unavailable: {_error}")
+                bins: TileBins, v1: bool) -> tuple[Tensor, Tensor]:
+        lib = library()
         dtype = features.dtype
         inputs = (bins.tile_offsets.contiguous(), bins.isect_gauss.contiguous(),
                   means2d.detach().float().contiguous(), conics.detach().float().contiguous(),
@@ -192,10 +238,14 @@ class _CompositeFunction(torch.autograd.Function):
         t_final = torch.empty(H, W, dtype=torch.float32)
         last = torch.empty(H, W, dtype=torch.int32)
         threads = kernel_threads()
-        rc = lib.nbs_raster_forward(*_common_args(bins, inputs, D), _ptr(out), _ptr(t_final), _ptr(last), threads)
+        outputs = (_ptr(out), _ptr(t_final), _ptr(last), threads)
+        if v1:
+            rc = lib.nbs_raster_v1_forward(*_common_args(bins, inputs, D), *outputs)
+        else:
+            rc = lib.nbs_raster_forward(features.shape[0], *_common_args(bins, inputs, D), *outputs)
         if rc != 0:
             raise MemoryError(f"raster kernel forward failed (code {rc})")
-        ctx.bins = bins
+        ctx.bins, ctx.v1 = bins, v1
         ctx.dtypes = (means2d.dtype, conics.dtype, opacities.dtype, dtype)
         ctx.save_for_backward(*inputs, t_final, last)
         ctx.mark_non_differentiable(last)
@@ -203,7 +253,7 @@ class _CompositeFunction(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad_out: Tensor, grad_alpha: Tensor):
-        lib = _load()
+        lib = library()
         bins: TileBins = ctx.bins
         *inputs, t_final, last = ctx.saved_tensors
         N, D = inputs[5].shape
@@ -211,21 +261,22 @@ class _CompositeFunction(torch.autograd.Function):
         g_out = (torch.zeros(bins.height, bins.width, D) if grad_out is None else grad_out).float().contiguous()
         g_alpha = (torch.zeros(bins.height, bins.width) if grad_alpha is None else grad_alpha).float().contiguous()
         rows = torch.empty(M, ROW_FIXED + D, dtype=torch.float32)
-        rc = lib.nbs_raster_backward(*_common_args(bins, tuple(inputs), D), _ptr(t_final), _ptr(last),
-                                     _ptr(g_out), _ptr(g_alpha), _ptr(rows), kernel_threads())
+        args = (*_common_args(bins, tuple(inputs), D), _ptr(t_final), _ptr(last), _ptr(g_out), _ptr(g_alpha),
+                _ptr(rows), kernel_threads())
+        rc = lib.nbs_raster_v1_backward(*args) if ctx.v1 else lib.nbs_raster_backward(N, *args)
         if rc != 0:
             raise MemoryError(f"raster kernel backward failed (code {rc})")
-        idx = bins.isect_gauss.long()
-        summed = torch.zeros(N, ROW_FIXED + D, dtype=torch.float32).index_add_(0, idx, rows)
+        summed = reduce_rows(bins, rows, N)
         dt_m, dt_q, dt_o, dt_f = ctx.dtypes
         return (summed[:, 0:2].to(dt_m), summed[:, 2:5].to(dt_q), summed[:, 5].to(dt_o),  # see ROW_FIXED
-                summed[:, ROW_FIXED:].to(dt_f), None)
+                summed[:, ROW_FIXED:].to(dt_f), None, None)
 
 
 def composite_kernel(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tensor,
-                     bins: TileBins) -> tuple[Tensor, Tensor]:
-    """Same contract as reference.composite_reference: -> (out [H,W,D], alpha [H,W]) in float32 maths."""
-    return _CompositeFunction.apply(means2d, conics, opacities, features, bins)
+                     bins: TileBins, v1: bool = False) -> tuple[Tensor, Tensor]:
+    """Same contract as reference.composite_reference: -> (out [H,W,D], alpha [H,W]) in float32 maths.
+    ``v1``: round 1's compositing (csrc/raster_v1.c, backend ``kernel-v1``), same results to float tolerance."""
+    return _CompositeFunction.apply(means2d, conics, opacities, features, bins, v1)
 
 
 def _symmetric_index(n: int) -> Tensor:
@@ -277,12 +328,12 @@ def gram_kernel(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tens
                   means2d.detach().float().contiguous(), conics.detach().float().contiguous(),
                   opacities.detach().float().contiguous(), features)
         rows = torch.empty(bins.num_intersections, GRAM_ROW, dtype=torch.float32)
-        rc = lib.nbs_raster_gram(*_common_args(bins, inputs, C + 1), _ptr(bg), int(variant == "channel_sum"),
+        rc = lib.nbs_raster_gram(N, *_common_args(bins, inputs, C + 1), _ptr(bg), int(variant == "channel_sum"),
                                  _ptr(rows), kernel_threads())
         if rc != 0:
             raise MemoryError(f"raster kernel Gram mode failed (code {rc})")
         # a Gaussian has rows in a few tiles only: float32 sums lose nothing measurable (tests: 1e-5)
-        tri = torch.zeros(N, GRAM_ROW, dtype=torch.float32).index_add_(0, bins.isect_gauss.long(), rows).to(dtype)
+        tri = reduce_rows(bins, rows, N).to(dtype)
         rgb = tri.index_select(1, _SYM6).reshape(N, 6, 6)
         depth = tri.index_select(1, _SYM7).reshape(N, 7, 7)
         return GramStats(rgb=rgb, depth=depth, w2=tri[:, GRAM_ROW - 1].clone())

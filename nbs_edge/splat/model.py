@@ -25,7 +25,7 @@ from torch import Tensor
 
 from nbs_edge.config import LearningRates
 from nbs_edge.errors import DataError
-from nbs_edge.splat.sh import C0, sh_basis
+from nbs_edge.splat.sh import C0, view_colors
 from nbs_edge.splat.types import RasterCamera, RenderOutput, empty_render
 
 PARAM_NAMES = ("means", "scales", "quats", "opacities", "sh0", "shN", "extras")
@@ -160,21 +160,11 @@ class Gaussians:
     def extras(self) -> Tensor:  # [N, E] logits
         return self.params["extras"]
 
-    def colors_for(self, campos: Tensor, sh_degree: int) -> Tensor:
-        """View-dependent RGB [N, 3] seen from the camera centre ``campos`` [3] at the active SH degree.
-
-        Same values as ``clamp_min(eval_sh(d, [sh0, shN], dirs) + 0.5, 0)``; the DC band is added
-        separately so the coefficients are never concatenated (about 2x faster forward + backward).
-        """
+    def colors_for(self, campos: Tensor, sh_degree: int, native: bool = True) -> Tensor:
+        """View-dependent RGB [N, 3] seen from the camera centre ``campos`` [3] at the active SH degree
+        (``sh.view_colors``: the C kernel when ``native`` and built, else torch; same values)."""
         degree = min(sh_degree, self.sh_degree)
-        dc = self.params["sh0"][:, 0] * C0 + 0.5
-        if degree == 0:
-            return torch.clamp_min(dc, 0.0)
-        dirs = F.normalize(self.params["means"] - campos, dim=-1)
-        k = (degree + 1) ** 2
-        basis = sh_basis(degree, dirs)[:, 1:]  # [N, k - 1]
-        rest = torch.bmm(basis.unsqueeze(1), self.params["shN"][:, : k - 1]).squeeze(1)
-        return torch.clamp_min(dc + rest, 0.0)
+        return view_colors(self.params["means"], campos, self.params["sh0"], self.params["shN"], degree, native)
 
     # ----------------------------------------------------------------- rendering
 
@@ -194,7 +184,7 @@ class Gaussians:
             return empty_render(camera, channels, background, self.means.device)
         R = camera.viewmat[:3, :3]
         campos = -(R.transpose(0, 1) @ camera.viewmat[:3, 3])
-        colors = self.colors_for(campos, degree)
+        colors = self.colors_for(campos, degree, native=backend in ("auto", "kernel"))
         if extras and self.num_extras:
             colors = torch.cat([colors, self.params["extras"]], dim=-1)
         # rasterize normalises the quaternions itself: pass the raw ones (one op less each way)

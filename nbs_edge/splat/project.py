@@ -2,7 +2,12 @@
 
 world -> camera with ``viewmat`` (T_camera_world), 2D covariance ``J W Sigma W^T J^T`` with the
 perspective Jacobian J evaluated at a mean clamped to 1.3x the field of view (as gsplat does),
-0.3 px low-pass added to the diagonal, conic = its inverse, radius = ceil(3 sigma_max).
+0.3 px low-pass added to the diagonal, conic = its inverse.
+Footprint: with ``opacities`` given, opacity-aware (as gsplat): the bounding box of the ellipse where alpha
+reaches 1/255, 0.5 d^T conic d <= ln(255 o), i.e. half-widths sqrt(2 ln(255 o) cov_xx), sqrt(2 ln(255 o) cov_yy),
+with a margin (1 % on the threshold + 0.01) so that binning by it loses no pixel the compositing uses;
+Gaussians with o < 1/255 are culled. Without opacities, round 1's square of radius ceil(3 sigma_max).
+``csrc/project.c`` is the same maths in C (the kernel backend); this module is its reference.
 Everything is differentiable (autograd) w.r.t. means, quats, scales and viewmat.
 """
 
@@ -14,7 +19,9 @@ import torch
 from torch import Tensor
 
 EPS2D = 0.3  # px^2 low-pass added to the 2D covariance
-RADIUS_SIGMAS = 3.0
+RADIUS_SIGMAS = 3.0  # round 1's footprint (no opacities given)
+ALPHA_MIN = 1.0 / 255.0
+FOOTPRINT_MARGIN = (1.01, 0.01)  # threshold ln(255 o) -> 1.01 ln(255 o) + 0.01
 
 
 @dataclass
@@ -24,9 +31,11 @@ class Projection:
     means2d: Tensor  # [N, 2] pixel coordinates (pixel centres at +0.5)
     conics: Tensor  # [N, 3] (a, b, c) of the inverse 2D covariance [[a, b], [b, c]]
     depths: Tensor  # [N] camera-frame z
-    radii: Tensor  # [N] int32, 0 = culled
-    means_cam: Tensor  # [N, 3] camera-frame means
-    rot_cam: Tensor  # [N, 3, 3] Gaussian axes in the camera frame (columns)
+    radii: Tensor  # [N] int32, 0 = culled (ceil of the larger extent)
+    extents: Tensor  # [N, 2] footprint half-widths in px (x, y), what the binning uses; 0 = culled
+    means_cam: Tensor | None = None  # [N, 3] camera-frame means (torch projection only)
+    rot_cam: Tensor | None = None  # [N, 3, 3] Gaussian axes in the camera frame, columns (torch projection only)
+    normals: Tensor | None = None  # [N, 3] camera-frame normals (native projection, when asked for)
 
     @property
     def visible(self) -> Tensor:  # [N] bool
@@ -47,8 +56,9 @@ def quat_to_rotmat(quats: Tensor) -> Tensor:
 
 def project_gaussians(means: Tensor, quats: Tensor, scales: Tensor, viewmat: Tensor, K: Tensor,
                       width: int, height: int, near: float = 0.01, far: float = 1e3,
-                      eps2d: float = EPS2D) -> Projection:
-    """means [N,3], quats [N,4] (w,x,y,z), scales [N,3] (activated), viewmat [4,4], K [3,3] -> Projection."""
+                      eps2d: float = EPS2D, opacities: Tensor | None = None) -> Projection:
+    """means [N,3], quats [N,4] (w,x,y,z), scales [N,3] (activated), viewmat [4,4], K [3,3], opacities [N]
+    (activated; None: round 1's 3-sigma footprint) -> Projection."""
     R = viewmat[:3, :3].to(means.dtype)
     t = viewmat[:3, 3].to(means.dtype)
     p = means @ R.T + t  # [N, 3]
@@ -84,14 +94,32 @@ def project_gaussians(means: Tensor, quats: Tensor, scales: Tensor, viewmat: Ten
     conics = torch.stack((c / det_safe, -b / det_safe, a / det_safe), dim=-1)
 
     with torch.no_grad():
+        radii, extents = footprint(means2d, a, c, det, ok, width, height, opacities)
+    return Projection(means2d=means2d, conics=conics, depths=z, radii=radii, extents=extents, means_cam=p,
+                      rot_cam=rot_cam)
+
+
+def footprint(means2d: Tensor, a: Tensor, c: Tensor, det: Tensor, ok: Tensor, width: int, height: int,
+              opacities: Tensor | None) -> tuple[Tensor, Tensor]:
+    """(radii [N] int32, extents [N, 2]) from the 2D covariance (a, c diagonal, det) of each Gaussian."""
+    if opacities is None:
         mid = 0.5 * (a + c)
         v1 = mid + torch.sqrt(torch.clamp(mid * mid - det, min=0.01))
         radius = torch.ceil(RADIUS_SIGMAS * torch.sqrt(v1))
-        u, v = means2d[:, 0], means2d[:, 1]
-        on_screen = (u + radius > 0) & (u - radius < width) & (v + radius > 0) & (v - radius < height)
-        keep = ok & on_screen & (radius > 0)
-        radii = torch.where(keep, radius, torch.zeros_like(radius)).to(torch.int32)
-    return Projection(means2d=means2d, conics=conics, depths=z, radii=radii, means_cam=p, rot_cam=rot_cam)
+        ex = ey = radius
+        keep = ok & (radius > 0)
+    else:
+        o = opacities.detach().to(a.dtype)
+        keep = ok & (o >= ALPHA_MIN)
+        thr = torch.log(255.0 * o).clamp_min(0.0) * FOOTPRINT_MARGIN[0] + FOOTPRINT_MARGIN[1]
+        ex, ey = torch.sqrt(2.0 * thr * a), torch.sqrt(2.0 * thr * c)
+        radius = torch.ceil(torch.maximum(ex, ey))
+    u, v = means2d[:, 0].detach(), means2d[:, 1].detach()
+    keep = keep & (u + ex > 0) & (u - ex < width) & (v + ey > 0) & (v - ey < height)
+    zero = torch.zeros_like(radius)
+    radii = torch.where(keep, radius, zero).to(torch.int32)
+    extents = torch.stack((torch.where(keep, ex, zero), torch.where(keep, ey, zero)), dim=-1)
+    return radii, extents
 
 
 def camera_normals(rot_cam: Tensor, means_cam: Tensor, scales: Tensor) -> Tensor:

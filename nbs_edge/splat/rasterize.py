@@ -1,7 +1,9 @@
 """Public entry point: ``rasterize()`` dispatches to the C kernel, the pure-torch reference or gsplat.
 
-All backends share gsplat's conventions (see types.py / reference.py). On CPU the projection and the
-tile binning are ``prepare.prepare`` (torch); only the per-pixel compositing differs. Colour,
+All backends share gsplat's conventions (see types.py / reference.py). Projection and tile binning are
+``prepare.prepare``: in C for ``kernel``, in torch for ``reference`` (its oracle) and ``kernel-v1`` (round 1's
+path: torch projection and binning with the 3-sigma footprint, then the C compositing, kept for the
+benchmarks' ratio). Colour,
 expected depth and normals are composited together as one feature matrix [N, C + 1 (+3)].
 """
 
@@ -19,7 +21,9 @@ from nbs_edge.splat.project import camera_normals
 from nbs_edge.splat.reference import composite_reference
 from nbs_edge.splat.types import RasterCamera, RenderOutput, empty_render
 
-BACKENDS = ("auto", "kernel", "reference", "gsplat")
+BACKENDS = ("auto", "kernel", "kernel-v1", "reference", "gsplat")
+# backend -> prepare backend (projection + binning) and whether the C compositing runs
+_PIPELINES = {"kernel": ("kernel", True), "kernel-v1": ("v1", True), "reference": ("torch", False)}
 ALPHA_EPS = 1e-6  # depth_normalized = depth / alpha where alpha > ALPHA_EPS
 _warned_missing_kernel = False
 _warned_missing_gsplat = False
@@ -44,7 +48,8 @@ def rasterize(means: Tensor, quats: Tensor, scales: Tensor, opacities: Tensor, c
     N, C = means.shape[0], colors.shape[1]
     if N == 0:
         return _background_only(camera, C, background, means, render_normals)
-    prep = prepare(means, quats, scales, camera)
+    prepare_backend, compiled = _PIPELINES[chosen]
+    prep = prepare(means, quats, scales, opacities, camera, prepare_backend, normals=render_normals)
     proj, bins = prep.proj, prep.bins
     if bins.num_intersections == 0:
         out = _background_only(camera, C, background, means, render_normals)
@@ -53,10 +58,14 @@ def rasterize(means: Tensor, quats: Tensor, scales: Tensor, opacities: Tensor, c
 
     parts = [colors.to(means.dtype), proj.depths[:, None]]
     if render_normals:
-        parts.append(camera_normals(proj.rot_cam, proj.means_cam, scales))
+        parts.append(proj.normals if proj.normals is not None else camera_normals(proj.rot_cam, proj.means_cam,
+                                                                                    scales))
     features = torch.cat(parts, dim=1)
-    composite = kernel_backend.composite_kernel if chosen == "kernel" else composite_reference
-    feat_img, alpha = composite(proj.means2d, proj.conics, opacities.to(means.dtype), features, bins)
+    args = (proj.means2d, proj.conics, opacities.to(means.dtype), features, bins)
+    if compiled:
+        feat_img, alpha = kernel_backend.composite_kernel(*args, v1=chosen == "kernel-v1")
+    else:
+        feat_img, alpha = composite_reference(*args)
 
     color = feat_img[..., :C]
     if background is not None:
@@ -94,9 +103,9 @@ def resolve_backend(backend: str, means: Tensor) -> str:
             _warned_missing_gsplat = True
         return "reference"
     if kernel_backend.available():
-        return "kernel"
-    if backend == "kernel":
-        raise ConfigError(f"rasterize: backend 'kernel' requested but the compiled kernel is missing "
+        return "kernel-v1" if backend == "kernel-v1" else "kernel"
+    if backend in ("kernel", "kernel-v1"):
+        raise ConfigError(f"rasterize: backend '{backend}' requested but the compiled kernel is missing "
                         f"({kernel_backend.load_error()}); rebuild with `pip install -e .`")
     if not _warned_missing_kernel:
         warnings.warn(f"nbs_edge.splat: compiled CPU kernel not available ({kernel_backend.load_error()}); "

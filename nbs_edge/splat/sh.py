@@ -7,6 +7,7 @@ colour with ``clamp_min(eval_sh(...) + 0.5, 0)`` exactly as gsplat and the origi
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 from nbs_edge.errors import DataError
@@ -53,3 +54,31 @@ def eval_sh(degree: int, coeffs: Tensor, dirs: Tensor) -> Tensor:
         raise DataError(f"eval_sh: dirs must be [{coeffs.shape[0]}, 3], got {tuple(dirs.shape)}")
     basis = sh_basis(degree, dirs)  # [N, k]
     return torch.einsum("nk,nkc->nc", basis, coeffs[:, :k])
+
+
+def view_colors_torch(means: Tensor, campos: Tensor, sh0: Tensor, shN: Tensor, degree: int) -> Tensor:
+    """RGB [N, 3] seen from ``campos`` [3]: ``clamp_min(eval_sh(degree, [sh0, shN], dirs) + 0.5, 0)``.
+
+    means [N, 3], sh0 [N, 1, 3], shN [N, K, 3] (the first (degree+1)^2 - 1 used). The DC band is added
+    separately so the coefficients are never concatenated (about 2x faster forward + backward)."""
+    dc = sh0[:, 0] * C0 + 0.5
+    if degree == 0:
+        return torch.clamp_min(dc, 0.0)
+    dirs = F.normalize(means - campos, dim=-1)
+    k = num_sh_bases(degree)
+    basis = sh_basis(degree, dirs)[:, 1:]  # [N, k - 1]
+    rest = torch.bmm(basis.unsqueeze(1), shN[:, : k - 1]).squeeze(1)
+    return torch.clamp_min(dc + rest, 0.0)
+
+
+def view_colors(means: Tensor, campos: Tensor, sh0: Tensor, shN: Tensor, degree: int, native: bool = True) -> Tensor:
+    """``view_colors_torch``, evaluated by the C kernel (csrc/sh.c) when ``native``, on the CPU, degree >= 1 and
+    the kernel is built (degree 0 has nothing to fuse)."""
+    if native and degree > 0 and means.device.type == "cpu":
+        from nbs_edge.splat import kernel
+
+        if kernel.available():
+            from nbs_edge.splat.native import sh_colors_native
+
+            return sh_colors_native(means, campos, sh0, shN, degree)
+    return view_colors_torch(means, campos, sh0, shN, degree)

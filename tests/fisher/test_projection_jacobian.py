@@ -47,7 +47,8 @@ def test_analytic_equals_autograd(eye, spread):
     assert J.shape == J_ref.shape == (400, 7, 11)
     _assert_close(J_ref, J)
     assert torch.equal(proj.radii, project_gaussians(params.means, params.quats, params.scales, camera.viewmat,
-                                                     camera.K, camera.width, camera.height).radii)
+                                                     camera.K, camera.width, camera.height,
+                                                     opacities=params.opacities).radii)
 
 
 def test_clamp_region_is_exercised_and_matches():

@@ -34,13 +34,16 @@ def test_check_names_the_mismatch():
 
 @pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler")
 def test_a_library_of_another_abi_is_refused(tmp_path, monkeypatch):
-    src = (build_ext_config.Path(build_ext_config.__file__).parent / build_ext_config.KERNEL_SOURCES[0]).read_text()
+    root = build_ext_config.Path(build_ext_config.__file__).parent
+    sources = [root / s for s in build_ext_config.KERNEL_SOURCES]
+    src = sources[0].read_text()
     marker = f"#define NBS_RASTER_ABI {kernel.ABI_VERSION}\n"
     assert marker in src
     (tmp_path / "raster.c").write_text(src.replace(marker, f"#define NBS_RASTER_ABI {kernel.ABI_VERSION + 7}\n"))
     lib = tmp_path / "old.so"
-    subprocess.run(["cc", "-O1", "-std=c11", "-fopenmp", "-shared", "-fPIC", str(tmp_path / "raster.c"), "-o", str(lib),
-                    "-lm"], check=True, capture_output=True)
+    subprocess.run(["cc", "-O1", "-std=c11", "-fopenmp", "-DNBS_PORTABLE", "-shared", "-fPIC", f"-I{sources[0].parent}",
+                    str(tmp_path / "raster.c"), *map(str, sources[1:]), "-o", str(lib), "-lm"], check=True,
+                   capture_output=True)
     monkeypatch.setattr(kernel, "library_path", lambda: lib)
     monkeypatch.setattr(kernel, "_loaded", False)
     monkeypatch.setattr(kernel, "_lib", None)

@@ -21,9 +21,10 @@ from tests.torch_threads import one_thread
 
 def test_prepare_is_projection_then_binning(scene_factory, camera_factory):
     params, cam = scene_factory(200, seed=1), camera_factory()
-    prep = prepare_module.prepare(*params[:3], cam)
-    proj = project_gaussians(*params[:3], cam.viewmat, cam.K, cam.width, cam.height, cam.near, cam.far)
-    bins = bin_gaussians(proj.means2d, proj.radii, proj.depths, cam.width, cam.height)
+    prep = prepare_module.prepare(*params[:4], cam)
+    proj = project_gaussians(*params[:3], cam.viewmat, cam.K, cam.width, cam.height, cam.near, cam.far,
+                             opacities=params[3])
+    bins = bin_gaussians(proj.means2d, proj.radii, proj.depths, cam.width, cam.height, extents=proj.extents)
     assert torch.equal(prep.proj.means2d, proj.means2d) and torch.equal(prep.proj.radii, proj.radii)
     assert torch.equal(prep.bins.isect_gauss, bins.isect_gauss) and torch.equal(prep.bins.tile_offsets,
                                                                                   bins.tile_offsets)

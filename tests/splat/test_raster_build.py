@@ -1,9 +1,8 @@
-"""The C kernel build: flags (OpenMP optional), no libtorch/libpython linkage, and a build without
-OpenMP gives the same results as the packaged one."""
+"""The C kernel build: flags (OpenMP optional), no libtorch/libpython linkage, and a portable build without
+OpenMP or SIMD clones gives the same results as the packaged one."""
 
 from __future__ import annotations
 
-import ctypes
 import shutil
 import subprocess
 from pathlib import Path
@@ -13,8 +12,8 @@ import torch
 
 import build_ext_config
 from nbs_edge.splat import kernel
-from nbs_edge.splat.binning import bin_gaussians
-from nbs_edge.splat.project import project_gaussians
+from nbs_edge.splat.rasterize import rasterize
+from tests.torch_threads import one_thread
 
 ROOT = Path(build_ext_config.__file__).resolve().parent
 
@@ -41,29 +40,42 @@ def test_library_does_not_link_torch_or_python():
         assert "torch" not in needed and "python" not in needed
 
 
-@pytest.mark.skipif(shutil.which("cc") is None or not kernel.available(), reason="needs a C compiler and the kernel")
-def test_serial_build_without_openmp_gives_identical_forward(tmp_path, scene_factory, camera_factory):
-    compile_flags, _ = build_ext_config.kernel_flags()
-    flags = [f for f in compile_flags if f != "-fopenmp"]
-    lib_path = tmp_path / "serial.so"
-    src = ROOT / build_ext_config.KERNEL_SOURCES[0]
-    subprocess.run(["cc", *flags, "-Wno-unknown-pragmas", "-shared", "-fPIC", str(src), "-o", str(lib_path), "-lm"],
-                   check=True, capture_output=True)
-    serial = ctypes.CDLL(str(lib_path))
-    serial.nbs_raster_forward.argtypes = kernel._FORWARD_ARGS
-    assert serial.nbs_raster_openmp_threads() == 1
+def _swap_library(monkeypatch, path: Path) -> None:
+    """Make kernel._load load ``path`` (restored by monkeypatch)."""
+    for name, value in (("library_path", lambda: path), ("_loaded", False), ("_lib", None), ("_error", None)):
+        monkeypatch.setattr(kernel, name, value)
 
-    params = scene_factory(200, seed=4)
-    cam = camera_factory()
-    proj = project_gaussians(*params[:3], cam.viewmat, cam.K, cam.width, cam.height)
-    bins = bin_gaussians(proj.means2d, proj.radii, proj.depths, cam.width, cam.height)
-    feats = torch.cat([params[4], proj.depths[:, None]], 1).contiguous()
-    ref_out, ref_alpha = kernel.composite_kernel(proj.means2d.detach(), proj.conics.detach(), params[3], feats, bins)
-    H, W, D = cam.height, cam.width, feats.shape[1]
-    out, t_final, last = torch.empty(H, W, D), torch.empty(H, W), torch.empty(H, W, dtype=torch.int32)
-    inputs = (bins.tile_offsets, bins.isect_gauss, proj.means2d.detach().contiguous(),
-              proj.conics.detach().contiguous(), params[3].contiguous(), feats)
-    rc = serial.nbs_raster_forward(W, H, bins.tiles_x, bins.tiles_y, *(t.data_ptr() for t in inputs), D,
-                                   out.data_ptr(), t_final.data_ptr(), last.data_ptr(), 1)
-    assert rc == 0
-    assert torch.equal(out, ref_out) and torch.equal(1 - t_final, ref_alpha)
+
+def _render(params, cam):
+    leaves = [p.detach().clone().requires_grad_(True) for p in params[:3]] + [params[3]]
+    sh0, shN = params[4][:, None].clone().requires_grad_(True), (0.3 * params[4][:, None].repeat(1, 8, 1)).requires_grad_(True)
+    from nbs_edge.splat.native import sh_colors_native
+
+    campos = torch.tensor([0.3, -0.2, -2.8])
+    colors = sh_colors_native(leaves[0], campos, sh0, shN, 2)
+    out = rasterize(*leaves, colors, cam, render_normals=True, backend="kernel")
+    (out.color.sum() + out.depth.sum() + 0.3 * out.normals.sum() + out.alpha.sum()).backward()
+    return [out.color, out.depth, out.normals, out.alpha], [leaves[0].grad, leaves[1].grad, leaves[2].grad, sh0.grad,
+                                                             shN.grad]
+
+
+@pytest.mark.skipif(shutil.which("cc") is None or not kernel.available(), reason="needs a C compiler and the kernel")
+def test_portable_serial_build_gives_the_same_results(tmp_path, monkeypatch, scene_factory, camera_factory, rel_err):
+    """Without OpenMP and without SIMD clones (-DNBS_PORTABLE: what a CPU without AVX2 runs): the same outputs and
+    gradients to float tolerance (the AVX2 / AVX-512 builds use FMA, and vector reductions add in another order)."""
+    compile_flags, _ = build_ext_config.kernel_flags()
+    flags = [f for f in compile_flags if f != "-fopenmp"] + ["-DNBS_PORTABLE", "-Wno-unknown-pragmas"]
+    lib_path = tmp_path / "serial.so"
+    sources = [str(ROOT / src) for src in build_ext_config.KERNEL_SOURCES]
+    subprocess.run(["cc", *flags, "-shared", "-fPIC", *sources, "-o", str(lib_path), "-lm"], check=True,
+                   capture_output=True)
+    params, cam = scene_factory(200, seed=4), camera_factory()
+    with one_thread():
+        ref_out, ref_grads = _render(params, cam)
+        _swap_library(monkeypatch, lib_path)
+        assert kernel.simd_level() == 0 and kernel.openmp_max_threads() == 1
+        out, grads = _render(params, cam)
+    for a, b in zip(out, ref_out, strict=True):
+        assert rel_err(a, b) <= 1e-6
+    for a, b in zip(grads, ref_grads, strict=True):
+        assert float(b.abs().max()) > 0 and rel_err(a, b) <= 1e-5

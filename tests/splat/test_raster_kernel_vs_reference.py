@@ -1,8 +1,9 @@
 """The compiled C kernel against the pure-torch reference: every output and every parameter gradient.
 
 Metric: per-tensor relative error max|kernel - reference| / max|reference| <= 1e-5 (see conftest).
-Both backends share projection and binning, so this checks the C compositing forward and backward
-(transmittance reconstruction, early stop, thresholds) end to end through rasterize().
+The reference runs in float64 (the oracle: the kernel computes the projection in double and composites in
+float32), so this checks the C projection, SH-free binning and compositing, forward and backward
+(transmittance reconstruction, early stop, thresholds, camera gradient) end to end through rasterize().
 """
 
 from __future__ import annotations
@@ -21,20 +22,25 @@ TOL = 1e-5
 PARAM_NAMES = ("means", "quats", "scales", "opacities", "colors")
 
 
-def render_with_grads(params, camera, backend, background=None, normals=False, seed=0):
-    """Render, backprop random cotangents on every output; return (outputs dict, grads dict)."""
-    leaves = [p.detach().clone().requires_grad_(True) for p in params]
-    viewmat = camera.viewmat.detach().clone().requires_grad_(True)
-    cam = type(camera)(viewmat=viewmat, K=camera.K, width=camera.width, height=camera.height,
+def render_with_grads(params, camera, backend, background=None, normals=False, seed=0, dtype=torch.float32):
+    """Render in ``dtype``, backprop random cotangents on every output; return (outputs, grads, render)."""
+    leaves = [p.detach().to(dtype).clone().requires_grad_(True) for p in params]
+    viewmat = camera.viewmat.detach().to(dtype).clone().requires_grad_(True)
+    cam = type(camera)(viewmat=viewmat, K=camera.K.to(dtype), width=camera.width, height=camera.height,
                        near=camera.near, far=camera.far)
-    out = rasterize(*leaves, cam, background=background, render_normals=normals, backend=backend)
+    bg = None if background is None else background.to(dtype)
+    out = rasterize(*leaves, cam, background=bg, render_normals=normals, backend=backend)
     g = torch.Generator().manual_seed(seed)
-    loss = (out.color * torch.randn(out.color.shape, generator=g)).sum()
-    loss = loss + (out.depth * torch.randn(out.depth.shape, generator=g)).sum()
-    loss = loss + (out.alpha * torch.randn(out.alpha.shape, generator=g)).sum()
-    loss = loss + 0.1 * (out.depth_normalized * torch.randn(out.depth.shape, generator=g)).sum()
+
+    def cotangent(t):
+        return torch.randn(t.shape, generator=g).to(dtype)
+
+    loss = (out.color * cotangent(out.color)).sum()
+    loss = loss + (out.depth * cotangent(out.depth)).sum()
+    loss = loss + (out.alpha * cotangent(out.alpha)).sum()
+    loss = loss + 0.1 * (out.depth_normalized * cotangent(out.depth)).sum()
     if normals:
-        loss = loss + (out.normals * torch.randn(out.normals.shape, generator=g)).sum()
+        loss = loss + (out.normals * cotangent(out.normals)).sum()
     loss.backward()
     outputs = {"color": out.color, "depth": out.depth, "alpha": out.alpha, "depth_normalized": out.depth_normalized}
     if normals:
@@ -46,9 +52,9 @@ def render_with_grads(params, camera, backend, background=None, normals=False, s
 
 
 def assert_backends_match(params, camera, rel_err, **kwargs):
-    ref_out, ref_grads, ref = render_with_grads(params, camera, "reference", **kwargs)
+    ref_out, ref_grads, ref = render_with_grads(params, camera, "reference", dtype=torch.float64, **kwargs)
     ker_out, ker_grads, ker = render_with_grads(params, camera, "kernel", **kwargs)
-    assert torch.equal(ref.radii, ker.radii)
+    assert torch.equal(ref.visible, ker.visible) and int((ref.radii - ker.radii).abs().max()) <= 1
     for name in ref_out:
         assert ref_out[name].abs().max() > 0, f"degenerate test: reference {name} is all zero"
         assert rel_err(ker_out[name], ref_out[name]) <= TOL, (name, rel_err(ker_out[name], ref_out[name]))

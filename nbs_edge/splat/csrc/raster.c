@@ -9,40 +9,24 @@
  * Inputs are per Gaussian; intersections (tile, Gaussian) are sorted by tile then depth and tile t
  * owns rows tile_offsets[t] .. tile_offsets[t+1]-1 of isect_gauss.
  *
- * Loops: Gaussian outer, the pixels of a tile inner (SIMD over pixels), pixel state in channel-major
- * scratch arrays.  Inside a tile, pixels are stored by column half (8 columns), then row, then column,
- * so the rows of one half form a contiguous range: each Gaussian visits only the half-rows its
- * alpha >= 1/255 ellipse can reach (a conservative bound, so the result is exactly that of visiting
- * all 256 pixels) and skips half-rows whose pixels have all finished.
+ * Loops: Gaussian outer, the rows of a tile, then the 16 pixels of a row as one SIMD block (one AVX-512
+ * vector, two AVX2 ones, no epilogue), pixel state in channel-major scratch arrays (structure of arrays).
+ * Each Gaussian visits only the rows its alpha >= 1/255 ellipse can reach (Reach, computed once per
+ * Gaussian per call: a conservative bound, so the result is exactly that of visiting all 256 pixels) and
+ * skips rows whose pixels have all finished.
  * The backward walks each tile back to front, reconstructing T by division (T_final and the
  * per-pixel contributor count come from the forward), and writes one gradient row per intersection:
- * [dmean2d (2), dconic (3), dopacity (1), dfeatures (D)].
- * The per-Gaussian step of the backward is split in two: `bwd_pixel_terms` recomputes alpha and T
- * and leaves, per pixel, dL/dalpha and the pieces of dalpha/d(mean2d, conic, opacity) in PixelTerms
- * (it also reduces the feature gradients); `bwd_accumulate_row` reduces them into the row.
- * The FisherRF Gram mode (`nbs_raster_gram`, FISHERRF.md, at the end of this file) is a third entry
- * point: per tile it repeats the forward's sweep while recording the contributing pairs, then walks
- * them back to front and writes one row of per-Gaussian Gram matrices per intersection.
+ * [dmean2d (2), dconic (3), dopacity (1), dfeatures (D)]. Per Gaussian and row, `bwd_row` recomputes
+ * alpha and T and adds its terms to per-lane sums, reduced in a fixed order at the end (the same result
+ * for every SIMD width).
+ * With at most BLOCKS_DMAX features, the entry points run the block-vector path (composite_blocks.c) instead:
+ * same maths, 4 x 4 pixel blocks outer, state in vector registers. The FisherRF Gram mode is gram.c.
  */
-#include <math.h>
-#include <stdint.h>
-#include <stdlib.h>
-#include <string.h>
-#ifdef _OPENMP
-#include <omp.h>
-#endif
-
-#define TILE 16
-#define TPIX (TILE * TILE)
-#define ALPHA_MAX 0.99f
-#define ALPHA_MIN (1.0f / 255.0f)
-#define T_STOP 1e-4f
-#define ROW_FIXED 6
-#define GRAM_ROW 49 /* 21 + 28, layout at nbs_raster_gram */
+#include "tile.h"
 
 /* ABI: bump NBS_RASTER_ABI whenever an entry point's arguments or a constant below changes.  kernel.py
  * refuses a library whose version or constants differ from the ones it was written for. */
-#define NBS_RASTER_ABI 2
+#define NBS_RASTER_ABI 4
 const int32_t nbs_raster_abi_version = NBS_RASTER_ABI;
 const int32_t nbs_raster_tile = TILE;
 const int32_t nbs_raster_row_fixed = ROW_FIXED;
@@ -50,190 +34,98 @@ const int32_t nbs_raster_gram_row = GRAM_ROW;
 const float nbs_raster_alpha_max = ALPHA_MAX;
 const float nbs_raster_alpha_min = ALPHA_MIN;
 const float nbs_raster_t_stop = T_STOP;
+/* Feature counts up to this run the block-vector path; tests set it to 0 to compare with the Gaussian-outer loops. */
+int32_t nbs_raster_blocks_dmax = BLOCKS_DMAX;
 
-/* Hot tile functions get an AVX2 clone chosen at load time (ifunc); the default clone keeps the
- * portable baseline (x86-64-v2 with the package's flags). */
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
-#define HOT_CLONES __attribute__((target_clones("avx2", "default")))
-#else
-#define HOT_CLONES
+int nbs_raster_simd_level(void);
+
+/* Highest instruction set the block-vector path may use (2 AVX-512, 1 AVX2, 0 portable); tests and benchmarks
+ * lower it to run the other builds of the same code in one process. */
+int32_t nbs_raster_isa_cap = 2;
+
+/* The block-vector path compiled for the best instruction set this CPU has (composite_blocks_*.c), up to the cap. */
+static void blocks_functions(BlocksForwardFn *fwd, BlocksBackwardFn *bwd) {
+    int level = nbs_raster_simd_level();
+    level = level < nbs_raster_isa_cap ? level : nbs_raster_isa_cap;
+    *fwd = nbs_blocks_forward_tile_base;
+    *bwd = nbs_blocks_backward_tile_base;
+#if NBS_CLONES
+    if (level >= 2) {
+        *fwd = nbs_blocks_forward_tile_v4;
+        *bwd = nbs_blocks_backward_tile_v4;
+    } else if (level == 1) {
+        *fwd = nbs_blocks_forward_tile_avx2;
+        *bwd = nbs_blocks_backward_tile_avx2;
+    }
 #endif
-
-/* exp(x), Cephes-style polynomial, ~1 ulp, vectorisable (no libm call).  Inputs are clamped to
- * [-40, 40]: exp(-40) ~ 4e-18 is far below the 1/255 alpha cut-off, and staying clear of denormals
- * keeps the arithmetic fast (denormal operands cost ~100 cycles each). */
-static inline float fast_expf(float x) {
-    x = x < -40.0f ? -40.0f : x;
-    x = x > 40.0f ? 40.0f : x;
-    /* round to nearest with the 1.5 * 2^23 trick (vectorises everywhere, unlike floorf) */
-    float n = (x * 1.44269504088896341f + 12582912.0f) - 12582912.0f;
-    float r = x - n * 0.693359375f;
-    r = r - n * -2.12194440e-4f;
-    float y = 1.9875691500e-4f;
-    y = y * r + 1.3981999507e-3f;
-    y = y * r + 8.3334519073e-3f;
-    y = y * r + 4.1665795894e-2f;
-    y = y * r + 1.6666665459e-1f;
-    y = y * r + 5.0000001201e-1f;
-    y = y * (r * r) + r + 1.0f;
-    union {
-        int32_t i;
-        float f;
-    } scale;
-    scale.i = ((int32_t)n + 127) << 23;
-    return y * scale.f;
+    (void)level;
 }
 
-typedef struct {
-    int width, height, tiles_x, tiles_y, D;
-    const int32_t *tile_offsets, *isect_gauss;
-    const float *means2d, *conics, *opacities, *features;
-} Scene;
-
-typedef struct {
-    float mx, my, a, b, c, o;
-    const float *f;
-} Splat;
-
-static inline Splat load_splat(const Scene *s, int32_t g) {
-    Splat p;
-    p.mx = s->means2d[2 * (int64_t)g];
-    p.my = s->means2d[2 * (int64_t)g + 1];
-    p.a = s->conics[3 * (int64_t)g];
-    p.b = s->conics[3 * (int64_t)g + 1];
-    p.c = s->conics[3 * (int64_t)g + 2];
-    p.o = s->opacities[g];
-    p.f = s->features + (int64_t)g * s->D;
-    return p;
-}
-
-/* Tile-local pixel index p = h * HPIX + r * HALF + c: column half h, row r, column c inside the half. */
-#define HALF 8
-#define HPIX (TILE * HALF)
-#define NHALFROWS (2 * TILE)
-static inline int local_x(int p) { return (p / HPIX) * HALF + (p % HALF); }
-static inline int local_y(int p) { return (p % HPIX) / HALF; }
-
-/* Up to two contiguous pixel ranges [q0, q1) (one per column half). */
-typedef struct {
-    int n;
-    int q0[2], q1[2];
-} Span;
-
-/* Pixels of the tile (origin x0, y0) where alpha can reach 1/255.  alpha >= 1/255 needs
- * sigma <= ln(255 o); the ellipse 0.5 d^T Q d <= t spans |dx| <= sqrt(2 t cov_xx), |dy| <= sqrt(2 t cov_yy)
- * with cov = Q^-1.  Margins keep the bound conservative, so skipping the other pixels is exact.
- * Half-rows with live[h * TILE + r] == 0 (every pixel finished) are trimmed from both ends. */
-static inline int splat_span(const Splat *g, int x0, int y0, const int32_t *live, Span *sp) {
-    sp->n = 0;
-    if (!(g->o >= ALPHA_MIN)) return 0;
-    int r_lo = 0, r_hi = TILE - 1, c_lo = 0, c_hi = TILE - 1;
-    double det = (double)g->a * g->c - (double)g->b * g->b;
-    if (det > 0.0 && g->a > 0.0f && g->c > 0.0f) {
-        double t = log(255.0 * (double)g->o) * 1.001 + 1e-3;
-        double ey = sqrt(2.0 * t * (double)g->a / det) + 0.05, ex = sqrt(2.0 * t * (double)g->c / det) + 0.05;
-        double lo = ceil((double)g->my - ey - y0 - 0.5), hi = floor((double)g->my + ey - y0 - 0.5);
-        double clo = ceil((double)g->mx - ex - x0 - 0.5), chi = floor((double)g->mx + ex - x0 - 0.5);
-        if (hi < 0.0 || lo > TILE - 1 || chi < 0.0 || clo > TILE - 1) return 0;
-        r_lo = lo < 0.0 ? 0 : (int)lo;
-        r_hi = hi > TILE - 1 ? TILE - 1 : (int)hi;
-        c_lo = clo < 0.0 ? 0 : (int)clo;
-        c_hi = chi > TILE - 1 ? TILE - 1 : (int)chi;
-    }
-    for (int h = c_lo / HALF; h <= c_hi / HALF; ++h) {
-        int lo = r_lo, hi = r_hi;
-        while (lo <= hi && !live[h * TILE + lo]) ++lo;
-        while (hi >= lo && !live[h * TILE + hi]) --hi;
-        if (lo > hi) continue;
-        sp->q0[sp->n] = h * HPIX + lo * HALF;
-        sp->q1[sp->n] = h * HPIX + (hi + 1) * HALF;
-        sp->n++;
-    }
-    return sp->n > 0;
-}
-
-/* live[h * TILE + r] = whether any flag of half-row (h, r) is nonzero. */
-static inline void live_half_rows(const int32_t *flags, int32_t *live) {
-    for (int hr = 0; hr < NHALFROWS; ++hr) {
-        int32_t any = 0;
-        for (int c = 0; c < HALF; ++c) any |= flags[hr * HALF + c] != 0;
-        live[hr] = any;
-    }
-}
-
-/* Pixel centres of tile t and whether each pixel lies in the image. */
-static void tile_pixels(const Scene *s, int t, float *px, float *py, int32_t *inside) {
-    int x0 = (t % s->tiles_x) * TILE, y0 = (t / s->tiles_x) * TILE;
-    for (int p = 0; p < TPIX; ++p) {
-        int x = x0 + local_x(p), y = y0 + local_y(p);
-        px[p] = (float)x + 0.5f;
-        py[p] = (float)y + 0.5f;
-        inside[p] = (x < s->width) && (y < s->height);
-    }
-}
-
-static inline int64_t pixel_index(const Scene *s, int t, int p) {
-    int x = (t % s->tiles_x) * TILE + local_x(p), y = (t / s->tiles_x) * TILE + local_y(p);
-    return (int64_t)y * s->width + x;
-}
 
 /* ------------------------------------------------------------------------------------ forward */
 
 HOT_CLONES
-static void forward_tile(const Scene *s, int t, float *acc, float *out_feat, float *out_T, int32_t *out_last) {
+static void forward_tile(const Scene *s, const Reach *reach, int t, float *acc, float *out_feat, float *out_T,
+                         int32_t *out_last) {
     const int D = s->D;
-    float px[TPIX], py[TPIX], T[TPIX], w[TPIX];
-    int32_t active[TPIX], last[TPIX], inside[TPIX];
-    tile_pixels(s, t, px, py, inside);
+    const int x0 = (t % s->tiles_x) * TILE, y0 = (t / s->tiles_x) * TILE;
+    float T[TPIX], pxl[LANES];
+    int32_t active[TPIX], last[TPIX], live[TILE];
+    for (int l = 0; l < LANES; ++l) pxl[l] = (float)(x0 + l) + 0.5f;
+    int32_t n_active = 0;
     for (int p = 0; p < TPIX; ++p) {
         T[p] = 1.0f;
         last[p] = 0;
-        active[p] = inside[p];
+        active[p] = (x0 + p % TILE < s->width) && (y0 + p / TILE < s->height);
+        n_active += active[p];
     }
+    live_rows(active, live);
     memset(acc, 0, sizeof(float) * (size_t)D * TPIX);
     const int start = s->tile_offsets[t], count = s->tile_offsets[t + 1] - start;
-    const int x0 = (t % s->tiles_x) * TILE, y0 = (t / s->tiles_x) * TILE;
-    int32_t n_active = 0, live[NHALFROWS];
-    for (int p = 0; p < TPIX; ++p) n_active += active[p];
-    live_half_rows(active, live);
     for (int k = 0; k < count && n_active > 0; ++k) {
-        const Splat g = load_splat(s, s->isect_gauss[start + k]);
-        Span sp;
-        if (!splat_span(&g, x0, y0, live, &sp)) continue;
-        int32_t n_stopped = 0, any = 0;
-        for (int i = 0; i < sp.n; ++i) {
+        const int32_t gi = s->isect_gauss[start + k];
+        const Splat g = load_splat(s, gi);
+        int r0, r1;
+        if (!reach_rows(&g, &reach[gi], x0, y0, live, &r0, &r1)) continue;
+        for (int r = r0; r <= r1; ++r) {
+            if (!live[r]) continue;
+            const float dy = g.my - ((float)(y0 + r) + 0.5f);
+            float *restrict Tr = T + r * TILE;
+            int32_t *restrict ar = active + r * TILE, *restrict lr = last + r * TILE;
+            float w[LANES];
+            int32_t n_stopped = 0, any = 0;
 #pragma omp simd reduction(+ : n_stopped) reduction(| : any)
-            for (int p = sp.q0[i]; p < sp.q1[i]; ++p) {
-                float dx = g.mx - px[p], dy = g.my - py[p];
+            for (int l = 0; l < LANES; ++l) {
+                float dx = g.mx - pxl[l];
                 float sigma = 0.5f * (g.a * dx * dx + g.c * dy * dy) + g.b * dx * dy;
                 float raw = g.o * fast_expf(-sigma);
                 float alpha = raw < ALPHA_MAX ? raw : ALPHA_MAX;
-                int32_t ok = active[p] & (sigma >= 0.0f) & (raw >= ALPHA_MIN); /* == alpha >= ALPHA_MIN */
-                float next_T = T[p] * (1.0f - alpha);
+                int32_t ok = ar[l] & (sigma >= 0.0f) & (raw >= ALPHA_MIN); /* == alpha >= ALPHA_MIN */
+                float next_T = Tr[l] * (1.0f - alpha);
                 int32_t stop = ok & (next_T <= T_STOP);
                 int32_t contrib = ok & !stop;
-                w[p] = contrib ? alpha * T[p] : 0.0f;
-                T[p] = contrib ? next_T : T[p];
-                last[p] = contrib ? k + 1 : last[p];
-                active[p] = active[p] & !stop;
+                w[l] = contrib ? alpha * Tr[l] : 0.0f;
+                Tr[l] = contrib ? next_T : Tr[l];
+                lr[l] = contrib ? k + 1 : lr[l];
+                ar[l] = ar[l] & !stop;
                 n_stopped += stop;
                 any |= contrib;
             }
-        }
-        n_active -= n_stopped;
-        if (n_stopped) live_half_rows(active, live);
-        if (!any) continue;
-        for (int d = 0; d < D; ++d) {
-            const float fd = g.f[d];
-            float *restrict ad = acc + (size_t)d * TPIX;
-            for (int i = 0; i < sp.n; ++i) {
+            if (n_stopped) {
+                n_active -= n_stopped;
+                live[r] = row_any(ar);
+            }
+            if (!any) continue;
+            for (int d = 0; d < D; ++d) {
+                const float fd = g.f[d];
+                float *restrict ad = acc + (size_t)d * TPIX + r * TILE;
 #pragma omp simd
-                for (int p = sp.q0[i]; p < sp.q1[i]; ++p) ad[p] += w[p] * fd;
+                for (int l = 0; l < LANES; ++l) ad[l] += w[l] * fd;
             }
         }
     }
     for (int p = 0; p < TPIX; ++p) {
-        if (!inside[p]) continue;
+        if (x0 + p % TILE >= s->width || y0 + p / TILE >= s->height) continue;
         int64_t q = pixel_index(s, t, p);
         out_T[q] = T[p];
         out_last[q] = last[p];
@@ -241,149 +133,138 @@ static void forward_tile(const Scene *s, int t, float *acc, float *out_feat, flo
     }
 }
 
-int nbs_raster_forward(int width, int height, int tiles_x, int tiles_y, const int32_t *tile_offsets,
+int nbs_raster_forward(int N, int width, int height, int tiles_x, int tiles_y, const int32_t *tile_offsets,
                        const int32_t *isect_gauss, const float *means2d, const float *conics,
                        const float *opacities, const float *features, int D, float *out_feat, float *out_T,
                        int32_t *out_last, int num_threads) {
     const Scene s = {width, height, tiles_x, tiles_y, D, tile_offsets, isect_gauss,
                      means2d, conics, opacities, features};
     const int n_tiles = tiles_x * tiles_y;
+    Reach *reach = reach_table(&s, N, num_threads);
+    if (reach == NULL) return 1;
+    const int blocks_path = D <= nbs_raster_blocks_dmax && D <= BLOCKS_DMAX;
+    BlocksForwardFn blocks_forward;
+    BlocksBackwardFn blocks_backward;
+    blocks_functions(&blocks_forward, &blocks_backward);
+    float *packed = blocks_path ? nbs_blocks_pack(&s, reach, num_threads) : NULL;
+    if (blocks_path && packed == NULL) {
+        free(reach);
+        return 1;
+    }
     int failed = 0;
-    (void)num_threads;
-#pragma omp parallel num_threads(num_threads > 0 ? num_threads : 1)
+#pragma omp parallel NBS_THREADS(num_threads)
     {
-        float *acc = (float *)aligned_alloc(64, sizeof(float) * (size_t)(D > 0 ? D : 1) * TPIX);
+        float *acc = (float *)nbs_aligned_alloc(sizeof(float) * (size_t)(D > 0 ? D : 1) * TPIX);
+        BlockScratch bs = {0};
+        bs.packed = packed;
         if (acc == NULL) {
 #pragma omp atomic write
             failed = 1;
         } else {
 #pragma omp for schedule(dynamic, 1)
-            for (int t = 0; t < n_tiles; ++t) forward_tile(&s, t, acc, out_feat, out_T, out_last);
+            for (int t = 0; t < n_tiles; ++t) {
+                if (!blocks_path) {
+                    forward_tile(&s, reach, t, acc, out_feat, out_T, out_last);
+                } else if (blocks_forward(&s, reach, t, &bs, out_feat, out_T, out_last)) {
+#pragma omp atomic write
+                    failed = 1;
+                }
+            }
         }
         free(acc);
+        nbs_blocks_free(&bs);
     }
+    free(reach);
+    free(packed);
     return failed;
 }
 
 /* ----------------------------------------------------------------------------------- backward */
 
 typedef struct {
-    /* per-pixel terms of one Gaussian (scratch, TPIX each) */
-    float w[TPIX];       /* alpha T_i (0 where the pair did not contribute) */
-    float t_i[TPIX];     /* T before this Gaussian (0 where not contributing) */
-    float ra[TPIX];      /* 1 / (1 - alpha)            (0 where not contributing) */
-    float v_alpha[TPIX]; /* dL/dalpha */
-    float dx[TPIX], dy[TPIX];
-    float vis_o[TPIX];   /* o exp(-sigma) where alpha is not clamped (0 elsewhere) */
-    float vis[TPIX];     /* exp(-sigma) where alpha is not clamped */
-} PixelTerms;
-
-typedef struct {
-    float px[TPIX], py[TPIX], T[TPIX], ga_tf[TPIX]; /* ga_tf = dL/d(alpha_out) * T_final */
+    float T[TPIX], ga_tf[TPIX]; /* T (stepped back to front), dL/d(alpha_out) * T_final */
     int32_t last[TPIX];
     float *g_feat; /* [D][TPIX] dL/d(out feature) */
     float *after;  /* [D][TPIX] sum_{j behind} w_j f_j */
+    float *g_f;    /* [D][LANES] lane sums of the feature gradients of one Gaussian */
 } TileState;
 
-/* Recompute alpha of Gaussian k on the span, step T back over it and fill dL/dalpha per pixel.
- * Also reduces the colour-channel gradient into row[ROW_FIXED + d] and adds w f to the "behind" sums.
- * Returns 0 (touching nothing) when no pixel of the span saw this Gaussian in the forward. */
-static inline int bwd_pixel_terms(const Scene *s, TileState *st, PixelTerms *pt, const Splat *g, int k,
-                                  const Span *sp, float *row) {
+/* One Gaussian (slot k) over one row r: recompute alpha, step T back, and add the row's terms to the lane sums
+ * s6 (mean2d x, y, conic a, b, c, opacity) and st->g_f. Returns 0 (touching nothing) when no pixel of the row
+ * saw this Gaussian in the forward. */
+NBS_INLINE int bwd_row(const Scene *s, TileState *st, const Splat *g, int k, int r, const float *pxl, float dy,
+                          float (*s6)[LANES]) {
     const int D = s->D;
-    const float mx = g->mx, my = g->my, ca = g->a, cb = g->b, cc = g->c, o = g->o;
-    const float *restrict px = st->px, *restrict py = st->py, *restrict ga_tf = st->ga_tf;
-    const int32_t *restrict last = st->last;
-    float *restrict T = st->T, *restrict w = pt->w, *restrict t_i = pt->t_i, *restrict ra = pt->ra;
-    float *restrict v_alpha = pt->v_alpha, *restrict vis_o = pt->vis_o, *restrict vis = pt->vis;
-    float *restrict dxs = pt->dx, *restrict dys = pt->dy;
+    const float mx = g->mx, ca = g->a, cb = g->b, cc = g->c, o = g->o;
+    float *restrict T = st->T + r * TILE;
+    const float *restrict ga_tf = st->ga_tf + r * TILE;
+    const int32_t *restrict last = st->last + r * TILE;
+    float w[LANES], t_i[LANES], ra[LANES], v_alpha[LANES], vis_o[LANES], vis[LANES], dxs[LANES];
     int32_t any = 0;
-    for (int i = 0; i < sp->n; ++i) {
 #pragma omp simd reduction(| : any)
-        for (int p = sp->q0[i]; p < sp->q1[i]; ++p) {
-            float dx = mx - px[p], dy = my - py[p];
-            float sigma = 0.5f * (ca * dx * dx + cc * dy * dy) + cb * dx * dy;
-            float e = fast_expf(-sigma);
-            float raw = o * e;
-            float alpha = raw < ALPHA_MAX ? raw : ALPHA_MAX;
-            int32_t ok = (k < last[p]) & (sigma >= 0.0f) & (raw >= ALPHA_MIN); /* == alpha >= ALPHA_MIN */
-            /* masks as 0/1 factors: ternaries here let GCC sink work into branches and stop vectorising */
-            float m_ok = ok ? 1.0f : 0.0f;
-            float m_free = (ok & (raw <= ALPHA_MAX)) ? 1.0f : 0.0f;
-            float a = m_ok * alpha;
-            float r = 1.0f / (1.0f - a);
-            float ti = T[p] * r;
-            T[p] = ti; /* exact no-op where the pair did not contribute (a = 0, r = 1) */
-            w[p] = a * ti;
-            t_i[p] = m_ok * ti;
-            ra[p] = m_ok * r;
-            v_alpha[p] = m_ok * r * ga_tf[p]; /* d(1 - T_final)/dalpha = T_final / (1 - alpha) */
-            vis_o[p] = m_free * raw;
-            vis[p] = m_free * e;
-            dxs[p] = dx;
-            dys[p] = dy;
-            any |= ok;
-        }
+    for (int l = 0; l < LANES; ++l) {
+        float dx = mx - pxl[l];
+        float sigma = 0.5f * (ca * dx * dx + cc * dy * dy) + cb * dx * dy;
+        float e = fast_expf(-sigma);
+        float raw = o * e;
+        float alpha = raw < ALPHA_MAX ? raw : ALPHA_MAX;
+        int32_t ok = (k < last[l]) & (sigma >= 0.0f) & (raw >= ALPHA_MIN); /* == alpha >= ALPHA_MIN */
+        /* masks as 0/1 factors: ternaries here let GCC sink work into branches and stop vectorising */
+        float m_ok = ok ? 1.0f : 0.0f;
+        float m_free = (ok & (raw <= ALPHA_MAX)) ? 1.0f : 0.0f;
+        float a = m_ok * alpha;
+        float rr = 1.0f / (1.0f - a);
+        float ti = T[l] * rr;
+        T[l] = ti; /* exact no-op where the pair did not contribute (a = 0, rr = 1) */
+        w[l] = a * ti;
+        t_i[l] = m_ok * ti;
+        ra[l] = m_ok * rr;
+        v_alpha[l] = m_ok * rr * ga_tf[l]; /* d(1 - T_final)/dalpha = T_final / (1 - alpha) */
+        vis_o[l] = m_free * raw;
+        vis[l] = m_free * e;
+        dxs[l] = dx;
+        any |= ok;
     }
     if (!any) return 0;
     for (int d = 0; d < D; ++d) {
         const float fd = g->f[d];
-        const float *restrict gf = st->g_feat + (size_t)d * TPIX;
-        float *restrict af = st->after + (size_t)d * TPIX;
-        float g_f = 0.f;
-        for (int i = 0; i < sp->n; ++i) {
-#pragma omp simd reduction(+ : g_f)
-            for (int p = sp->q0[i]; p < sp->q1[i]; ++p) {
-                v_alpha[p] += (fd * t_i[p] - af[p] * ra[p]) * gf[p];
-                g_f += w[p] * gf[p];
-                af[p] += w[p] * fd;
-            }
+        const float *restrict gf = st->g_feat + (size_t)d * TPIX + r * TILE;
+        float *restrict af = st->after + (size_t)d * TPIX + r * TILE;
+        float *restrict sf = st->g_f + (size_t)d * LANES;
+#pragma omp simd
+        for (int l = 0; l < LANES; ++l) {
+            v_alpha[l] += (fd * t_i[l] - af[l] * ra[l]) * gf[l];
+            sf[l] += w[l] * gf[l];
+            af[l] += w[l] * fd;
         }
-        row[ROW_FIXED + d] = g_f;
+    }
+#pragma omp simd
+    for (int l = 0; l < LANES; ++l) { /* through alpha = o exp(-sigma(mean2d, conic)) */
+        float v_sigma = -vis_o[l] * v_alpha[l];
+        float dx = dxs[l];
+        s6[0][l] += (ca * dx + cb * dy) * v_sigma;
+        s6[1][l] += (cb * dx + cc * dy) * v_sigma;
+        s6[2][l] += 0.5f * dx * dx * v_sigma;
+        s6[3][l] += dx * dy * v_sigma;
+        s6[4][l] += 0.5f * dy * dy * v_sigma;
+        s6[5][l] += vis[l] * v_alpha[l];
     }
     return 1;
 }
 
-/* Reduce dL/dalpha through alpha = o exp(-sigma(mean2d, conic)) into row[0..5]. */
-static inline void bwd_accumulate_row(const PixelTerms *pt, const Splat *g, const Span *sp, float *row) {
-    const float ca = g->a, cb = g->b, cc = g->c;
-    const float *restrict vis_o = pt->vis_o, *restrict vis = pt->vis, *restrict v_alpha = pt->v_alpha;
-    const float *restrict dxs = pt->dx, *restrict dys = pt->dy;
-    float g_a = 0.f, g_b = 0.f, g_c = 0.f, g_mx = 0.f, g_my = 0.f, g_o = 0.f;
-    for (int i = 0; i < sp->n; ++i) {
-#pragma omp simd reduction(+ : g_a, g_b, g_c, g_mx, g_my, g_o)
-        for (int p = sp->q0[i]; p < sp->q1[i]; ++p) {
-            float v_sigma = -vis_o[p] * v_alpha[p];
-            float dx = dxs[p], dy = dys[p];
-            g_o += vis[p] * v_alpha[p];
-            g_a += 0.5f * dx * dx * v_sigma;
-            g_b += dx * dy * v_sigma;
-            g_c += 0.5f * dy * dy * v_sigma;
-            g_mx += (ca * dx + cb * dy) * v_sigma;
-            g_my += (cb * dx + cc * dy) * v_sigma;
-        }
-    }
-    row[0] = g_mx;
-    row[1] = g_my;
-    row[2] = g_a;
-    row[3] = g_b;
-    row[4] = g_c;
-    row[5] = g_o;
-}
-
 HOT_CLONES
-static void backward_tile(const Scene *s, int t, TileState *st, PixelTerms *pt, const float *out_T,
+static void backward_tile(const Scene *s, const Reach *reach, int t, TileState *st, const float *out_T,
                           const int32_t *out_last, const float *grad_feat, const float *grad_alpha, float *g_rows) {
     const int D = s->D;
     const int row_len = ROW_FIXED + D;
     const int start = s->tile_offsets[t], count = s->tile_offsets[t + 1] - start;
     const int x0 = (t % s->tiles_x) * TILE, y0 = (t / s->tiles_x) * TILE;
     if (count == 0) return;
-    int32_t inside[TPIX];
-    tile_pixels(s, t, st->px, st->py, inside);
+    float pxl[LANES];
+    for (int l = 0; l < LANES; ++l) pxl[l] = (float)(x0 + l) + 0.5f;
     int k_max = 0;
     for (int p = 0; p < TPIX; ++p) {
-        if (inside[p]) {
+        if (x0 + p % TILE < s->width && y0 + p / TILE < s->height) {
             int64_t q = pixel_index(s, t, p);
             st->T[p] = out_T[q];
             st->ga_tf[p] = grad_alpha[q] * out_T[q];
@@ -400,28 +281,34 @@ static void backward_tile(const Scene *s, int t, TileState *st, PixelTerms *pt, 
     memset(st->after, 0, sizeof(float) * (size_t)D * TPIX);
     /* rows past the last contributor of every pixel get zero gradient */
     memset(g_rows + (int64_t)(start + k_max) * row_len, 0, sizeof(float) * (size_t)(count - k_max) * row_len);
-    int32_t hr_last[NHALFROWS], live[NHALFROWS];
-    for (int hr = 0; hr < NHALFROWS; ++hr) {
-        hr_last[hr] = 0;
-        for (int c = 0; c < HALF; ++c) {
-            int32_t l = st->last[hr * HALF + c];
-            hr_last[hr] = l > hr_last[hr] ? l : hr_last[hr];
-        }
+    int32_t row_last[TILE], live[TILE];
+    for (int r = 0; r < TILE; ++r) {
+        row_last[r] = 0;
+        for (int l = 0; l < LANES; ++l) row_last[r] = st->last[r * TILE + l] > row_last[r] ? st->last[r * TILE + l]
+                                                                                             : row_last[r];
     }
     for (int k = k_max - 1; k >= 0; --k) {
-        for (int hr = 0; hr < NHALFROWS; ++hr) live[hr] = k < hr_last[hr]; /* half-rows all ended before k */
-        const Splat g = load_splat(s, s->isect_gauss[start + k]);
+        for (int r = 0; r < TILE; ++r) live[r] = k < row_last[r]; /* rows whose pixels all ended before k */
+        const int32_t gi = s->isect_gauss[start + k];
+        const Splat g = load_splat(s, gi);
         float *row = g_rows + (int64_t)(start + k) * row_len;
-        Span sp;
-        if (!splat_span(&g, x0, y0, live, &sp) || !bwd_pixel_terms(s, st, pt, &g, k, &sp, row)) {
-            memset(row, 0, sizeof(float) * (size_t)row_len);
-            continue;
+        int r0, r1, any = 0;
+        if (reach_rows(&g, &reach[gi], x0, y0, live, &r0, &r1)) {
+            float s6[ROW_FIXED][LANES];
+            memset(s6, 0, sizeof(s6));
+            memset(st->g_f, 0, sizeof(float) * (size_t)D * LANES);
+            for (int r = r0; r <= r1; ++r)
+                if (live[r]) any |= bwd_row(s, st, &g, k, r, pxl, g.my - ((float)(y0 + r) + 0.5f), s6);
+            if (any) {
+                for (int j = 0; j < ROW_FIXED; ++j) row[j] = lane_total(s6[j]);
+                for (int d = 0; d < D; ++d) row[ROW_FIXED + d] = lane_total(st->g_f + (size_t)d * LANES);
+            }
         }
-        bwd_accumulate_row(pt, &g, &sp, row);
+        if (!any) memset(row, 0, sizeof(float) * (size_t)row_len);
     }
 }
 
-int nbs_raster_backward(int width, int height, int tiles_x, int tiles_y, const int32_t *tile_offsets,
+int nbs_raster_backward(int N, int width, int height, int tiles_x, int tiles_y, const int32_t *tile_offsets,
                         const int32_t *isect_gauss, const float *means2d, const float *conics,
                         const float *opacities, const float *features, int D, const float *out_T,
                         const int32_t *out_last, const float *grad_feat, const float *grad_alpha, float *g_rows,
@@ -429,354 +316,63 @@ int nbs_raster_backward(int width, int height, int tiles_x, int tiles_y, const i
     const Scene s = {width, height, tiles_x, tiles_y, D, tile_offsets, isect_gauss,
                      means2d, conics, opacities, features};
     const int n_tiles = tiles_x * tiles_y;
+    Reach *reach = reach_table(&s, N, num_threads);
+    if (reach == NULL) return 1;
+    const int blocks_path = D <= nbs_raster_blocks_dmax && D <= BLOCKS_DMAX;
+    BlocksForwardFn blocks_forward;
+    BlocksBackwardFn blocks_backward;
+    blocks_functions(&blocks_forward, &blocks_backward);
+    float *packed = blocks_path ? nbs_blocks_pack(&s, reach, num_threads) : NULL;
+    if (blocks_path && packed == NULL) {
+        free(reach);
+        return 1;
+    }
     int failed = 0;
-    (void)num_threads;
-#pragma omp parallel num_threads(num_threads > 0 ? num_threads : 1)
+#pragma omp parallel NBS_THREADS(num_threads)
     {
+        BlockScratch bs = {0};
+        bs.packed = packed;
         size_t plane = sizeof(float) * (size_t)(D > 0 ? D : 1) * TPIX;
-        TileState *st = (TileState *)aligned_alloc(64, sizeof(TileState));
-        PixelTerms *pt = (PixelTerms *)aligned_alloc(64, sizeof(PixelTerms));
-        float *g_feat = (float *)aligned_alloc(64, plane);
-        float *after = (float *)aligned_alloc(64, plane);
-        if (st == NULL || pt == NULL || g_feat == NULL || after == NULL) {
+        TileState *st = (TileState *)nbs_aligned_alloc(sizeof(TileState));
+        float *g_feat = (float *)nbs_aligned_alloc(plane);
+        float *after = (float *)nbs_aligned_alloc(plane);
+        float *g_f = (float *)nbs_aligned_alloc(sizeof(float) * (size_t)(D > 0 ? D : 1) * LANES);
+        if (st == NULL || g_feat == NULL || after == NULL || g_f == NULL) {
 #pragma omp atomic write
             failed = 1;
         } else {
             st->g_feat = g_feat;
             st->after = after;
-#pragma omp for schedule(dynamic, 1)
-            for (int t = 0; t < n_tiles; ++t)
-                backward_tile(&s, t, st, pt, out_T, out_last, grad_feat, grad_alpha, g_rows);
-        }
-        free(st);
-        free(pt);
-        free(g_feat);
-        free(after);
-    }
-    return failed;
-}
-
-/* ------------------------------------------------------------------------- FisherRF Gram mode */
-/* Per intersection row (FISHERRF.md "Closed forms", nbs_edge/fisher/gram.py), with the features being
- * C colours then depth (D = C + 1), q = dalpha/d(mean2d x, y, conic a, b, c, opacity) (0 where alpha
- * is clamped at 0.99), dC_k/dalpha = T_i f_k - (after_k + T_final bg_k) / (1 - alpha) and
- * dD/dalpha = T_i z - after_z / (1 - alpha), summed over the tile's pixels:
- *   row[0 .. 20]  upper triangle (row-major) of sum_p u q q^T,   u = sum_k (dC_k/dalpha)^2 (per channel)
- *                                                                  or (sum_k dC_k/dalpha)^2 (channel sum)
- *   row[21 .. 48] upper triangle of sum_p g g^T,  g = (dD/dalpha q, w)   (row[48] = sum_p w^2)
- * Per tile, a front-to-back sweep (the forward's arithmetic, so the same pairs, T and T_final) records
- * the contributing (pixel, Gaussian) pairs packed per Gaussian with T_i, alpha and dalpha/d(sigma, o);
- * a back-to-front walk over the records then builds the "behind" sums and reduces each Gaussian's
- * pairs into its row.  T_i is the forward's, not reconstructed by division. */
-#define GRAM_Q 6
-#define GRAM_LANES 8 /* packed arrays are zero padded to a multiple of this */
-/* the Gram helpers are inlined into gram_tile, so they share its AVX2 clone */
-#if defined(__GNUC__)
-#define GRAM_INLINE static inline __attribute__((always_inline))
-#else
-#define GRAM_INLINE static inline
-#endif
-
-typedef struct {
-    /* over the span, indexed by tile pixel: T before, alpha, dalpha/dsigma, dalpha/do, contributes */
-    float tb[TPIX], al[TPIX], ds[TPIX], ef[TPIX];
-    int32_t cm[TPIX];
-    /* one Gaussian's packed pairs */
-    float pw[TPIX], pt[TPIX], pra[TPIX], ptf[TPIX];
-    float q[GRAM_Q][TPIX]; /* dalpha/ds */
-    float u[TPIX];         /* colour weight of q q^T */
-    float d2[TPIX];        /* (dD/dalpha)^2 */
-    float dw[TPIX];        /* dD/dalpha * w */
-} GramTerms;
-
-typedef struct {
-    int cap, start_cap;
-    int32_t *pix;                 /* [cap] tile pixel of each pair */
-    float *t_i, *alpha, *ds, *ef; /* [cap] */
-    int32_t *start;               /* [start_cap] pairs of slot k: start[k] .. start[k + 1] - 1 */
-} PairList;
-
-typedef struct {
-    float px[TPIX], py[TPIX], tf[TPIX];
-    float *after; /* [D][TPIX] sum_{j behind} w_j f_j */
-} GramState;
-
-static int pairs_reserve(PairList *pl, int pairs, int slots) {
-    if (pairs > pl->cap) {
-        int cap = pl->cap > 0 ? pl->cap : 1 << 14;
-        while (cap < pairs) cap *= 2;
-        void *p[5] = {realloc(pl->pix, sizeof(int32_t) * (size_t)cap), realloc(pl->t_i, sizeof(float) * (size_t)cap),
-                      realloc(pl->alpha, sizeof(float) * (size_t)cap), realloc(pl->ds, sizeof(float) * (size_t)cap),
-                      realloc(pl->ef, sizeof(float) * (size_t)cap)};
-        if (p[0]) pl->pix = (int32_t *)p[0];
-        if (p[1]) pl->t_i = (float *)p[1];
-        if (p[2]) pl->alpha = (float *)p[2];
-        if (p[3]) pl->ds = (float *)p[3];
-        if (p[4]) pl->ef = (float *)p[4];
-        if (!p[0] || !p[1] || !p[2] || !p[3] || !p[4]) return 1;
-        pl->cap = cap;
-    }
-    if (slots > pl->start_cap) {
-        int32_t *st = (int32_t *)realloc(pl->start, sizeof(int32_t) * (size_t)slots);
-        if (st == NULL) return 1;
-        pl->start = st;
-        pl->start_cap = slots;
-    }
-    return 0;
-}
-
-static void pairs_free(PairList *pl) {
-    free(pl->pix);
-    free(pl->t_i);
-    free(pl->alpha);
-    free(pl->ds);
-    free(pl->ef);
-    free(pl->start);
-}
-
-/* Front to back over tile t (forward_tile's arithmetic): records the pairs, leaves T_final in st->tf.
- * Returns 1 when out of memory. */
-GRAM_INLINE int gram_forward_tile(const Scene *s, int t, GramState *st, GramTerms *gt, PairList *pl) {
-    const int start = s->tile_offsets[t], count = s->tile_offsets[t + 1] - start;
-    const int x0 = (t % s->tiles_x) * TILE, y0 = (t / s->tiles_x) * TILE;
-    float *restrict px = st->px, *restrict py = st->py, *restrict T = st->tf;
-    float *restrict tb = gt->tb, *restrict al = gt->al, *restrict dsg = gt->ds, *restrict efs = gt->ef;
-    int32_t *restrict cm = gt->cm;
-    int32_t active[TPIX], inside[TPIX], live[NHALFROWS];
-    if (pairs_reserve(pl, TPIX, count + 1)) return 1;
-    tile_pixels(s, t, px, py, inside);
-    int32_t n_active = 0;
-    for (int p = 0; p < TPIX; ++p) {
-        T[p] = 1.0f;
-        active[p] = inside[p];
-        n_active += active[p];
-    }
-    live_half_rows(active, live);
-    int n = 0, k = 0;
-    for (; k < count && n_active > 0; ++k) {
-        pl->start[k] = n;
-        const Splat g = load_splat(s, s->isect_gauss[start + k]);
-        Span sp;
-        if (!splat_span(&g, x0, y0, live, &sp)) continue;
-        if (n + TPIX > pl->cap && pairs_reserve(pl, n + TPIX, count + 1)) return 1;
-        int32_t n_stopped = 0, any = 0;
-        for (int i = 0; i < sp.n; ++i) {
-#pragma omp simd reduction(+ : n_stopped) reduction(| : any)
-            for (int p = sp.q0[i]; p < sp.q1[i]; ++p) {
-                float dx = g.mx - px[p], dy = g.my - py[p];
-                float sigma = 0.5f * (g.a * dx * dx + g.c * dy * dy) + g.b * dx * dy;
-                float e = fast_expf(-sigma);
-                float raw = g.o * e;
-                float alpha = raw < ALPHA_MAX ? raw : ALPHA_MAX;
-                int32_t ok = active[p] & (sigma >= 0.0f) & (raw >= ALPHA_MIN);
-                float next_T = T[p] * (1.0f - alpha);
-                int32_t stop = ok & (next_T <= T_STOP);
-                int32_t contrib = ok & !stop;
-                float m_free = raw <= ALPHA_MAX ? 1.0f : 0.0f; /* the 0.99 clamp has zero derivative */
-                tb[p] = T[p];
-                al[p] = alpha;
-                dsg[p] = -m_free * raw;
-                efs[p] = m_free * e;
-                cm[p] = contrib;
-                T[p] = contrib ? next_T : T[p];
-                active[p] = active[p] & !stop;
-                n_stopped += stop;
-                any |= contrib;
-            }
-        }
-        n_active -= n_stopped;
-        if (n_stopped) live_half_rows(active, live);
-        if (!any) continue;
-        const int n0 = n;
-        for (int i = 0; i < sp.n; ++i) {
-            for (int p = sp.q0[i]; p < sp.q1[i]; ++p) {
-                pl->pix[n] = p;
-                n += cm[p];
-            }
-        }
-        for (int j = n0; j < n; ++j) {
-            const int p = pl->pix[j];
-            pl->t_i[j] = tb[p];
-            pl->alpha[j] = al[p];
-            pl->ds[j] = dsg[p];
-            pl->ef[j] = efs[p];
-        }
-    }
-    for (; k <= count; ++k) pl->start[k] = n;
-    return 0;
-}
-
-/* On Gaussian g's n packed pairs (from j0): q, dC/dalpha per channel -> u, dD/dalpha -> d2, dw;
- * adds w f to the "behind" sums. */
-GRAM_INLINE void gram_output_terms(const Scene *s, GramState *st, GramTerms *gt, const PairList *pl, int j0, int n,
-                                     const Splat *g, const float *bg, int channel_sum) {
-    const int C = s->D - 1;
-    const float mx = g->mx, my = g->my, ca = g->a, cb = g->b, cc = g->c;
-    const int32_t *restrict idx = pl->pix + j0;
-    const float *restrict pti = pl->t_i + j0, *restrict pal = pl->alpha + j0;
-    const float *restrict pds = pl->ds + j0, *restrict pef = pl->ef + j0;
-    float *restrict pw = gt->pw, *restrict pt = gt->pt, *restrict pra = gt->pra, *restrict ptf = gt->ptf;
-    float *restrict q0 = gt->q[0], *restrict q1 = gt->q[1], *restrict q2 = gt->q[2];
-    float *restrict q3 = gt->q[3], *restrict q4 = gt->q[4], *restrict q5 = gt->q[5];
-    float *restrict u = gt->u, *restrict d2 = gt->d2, *restrict dw = gt->dw;
-#pragma omp simd
-    for (int j = 0; j < n; ++j) {
-        const int p = idx[j];
-        float dx = mx - st->px[p], dy = my - st->py[p], ds = pds[j];
-        float a = pal[j];
-        pt[j] = pti[j];
-        pw[j] = a * pti[j];
-        pra[j] = 1.0f / (1.0f - a);
-        ptf[j] = st->tf[p];
-        q0[j] = ds * (ca * dx + cb * dy);
-        q1[j] = ds * (cc * dy + cb * dx);
-        q2[j] = ds * 0.5f * dx * dx;
-        q3[j] = ds * dx * dy;
-        q4[j] = ds * 0.5f * dy * dy;
-        q5[j] = pef[j];
-        u[j] = 0.0f;
-    }
-    for (int d = 0; d < C; ++d) {
-        const float fd = g->f[d], bd = bg[d];
-        float *restrict af = st->after + (size_t)d * TPIX;
-#pragma omp simd /* the pixels of one Gaussian's pairs are distinct: no dependence through af */
-        for (int j = 0; j < n; ++j) {
-            const int p = idx[j];
-            float dc = fd * pt[j] - (af[p] + ptf[j] * bd) * pra[j];
-            af[p] += pw[j] * fd;
-            u[j] += channel_sum ? dc : dc * dc;
-        }
-    }
-    if (channel_sum)
-        for (int j = 0; j < n; ++j) u[j] *= u[j];
-    const float z = g->f[C];
-    float *restrict az = st->after + (size_t)C * TPIX;
-#pragma omp simd
-    for (int j = 0; j < n; ++j) {
-        const int p = idx[j];
-        float dd = z * pt[j] - az[p] * pra[j];
-        az[p] += pw[j] * z;
-        d2[j] = dd * dd;
-        dw[j] = dd * pw[j];
-    }
-    for (int j = n; j < ((n + GRAM_LANES - 1) & ~(GRAM_LANES - 1)); ++j) { /* zero padding for the reduction */
-        for (int c = 0; c < GRAM_Q; ++c) gt->q[c][j] = 0.0f;
-        u[j] = d2[j] = dw[j] = pw[j] = 0.0f;
-    }
-}
-
-/* Row a of both 6x6 blocks over the n8 packed pairs (a multiple of GRAM_LANES, zero padded):
- * sum u q_a q_b and sum d2 q_a q_b for b >= a.  Fixed-width lane accumulators, few enough per pass
- * to stay in vector registers; no scalar epilogue. */
-GRAM_INLINE float lane_sum(const float *v) {
-    return ((v[0] + v[4]) + (v[2] + v[6])) + ((v[1] + v[5]) + (v[3] + v[7]));
-}
-
-GRAM_INLINE void gram_reduce_block(const GramTerms *gt, int n8, int a, float *row) {
-    const float *restrict u = gt->u, *restrict d2 = gt->d2;
-    const float *restrict qa = gt->q[a];
-    float sr[GRAM_Q][GRAM_LANES] = {{0.f}}, sd[GRAM_Q][GRAM_LANES] = {{0.f}};
-    for (int j = 0; j < n8; j += GRAM_LANES) {
-        for (int b = a; b < GRAM_Q; ++b) {
-            const float *restrict qb = gt->q[b] + j;
-            for (int l = 0; l < GRAM_LANES; ++l) {
-                float qq = qa[j + l] * qb[l];
-                sr[b][l] += u[j + l] * qq;
-                sd[b][l] += d2[j + l] * qq;
-            }
-        }
-    }
-    const int off6 = a * GRAM_Q - a * (a - 1) / 2, off7 = 21 + a * (GRAM_Q + 1) - a * (a - 1) / 2;
-    for (int b = a; b < GRAM_Q; ++b) {
-        row[off6 + b - a] = lane_sum(sr[b]);
-        row[off7 + b - a] = lane_sum(sd[b]);
-    }
-}
-
-/* Last column of the depth Gram: sum dw q_a (entries (a, 6)) and sum w^2 (entry (6, 6)). */
-GRAM_INLINE void gram_reduce_cross(const GramTerms *gt, int n8, float *row) {
-    const float *restrict dw = gt->dw, *restrict w = gt->pw;
-    float sx[GRAM_Q][GRAM_LANES] = {{0.f}}, sw[GRAM_LANES] = {0.f};
-    for (int j = 0; j < n8; j += GRAM_LANES) {
-        for (int a = 0; a < GRAM_Q; ++a) {
-            const float *restrict qa = gt->q[a] + j;
-            for (int l = 0; l < GRAM_LANES; ++l) sx[a][l] += dw[j + l] * qa[l];
-        }
-        for (int l = 0; l < GRAM_LANES; ++l) sw[l] += w[j + l] * w[j + l];
-    }
-    for (int a = 0; a < GRAM_Q; ++a) row[21 + a * (GRAM_Q + 1) - a * (a - 1) / 2 + GRAM_Q - a] = lane_sum(sx[a]);
-    row[GRAM_ROW - 1] = lane_sum(sw);
-}
-
-/* Reduce the packed pairs into the Gram row (layout above). */
-GRAM_INLINE void gram_reduce_row(const GramTerms *gt, int n8, float *row) {
-    gram_reduce_block(gt, n8, 0, row);
-    gram_reduce_block(gt, n8, 1, row);
-    gram_reduce_block(gt, n8, 2, row);
-    gram_reduce_block(gt, n8, 3, row);
-    gram_reduce_block(gt, n8, 4, row);
-    gram_reduce_block(gt, n8, 5, row);
-    gram_reduce_cross(gt, n8, row);
-}
-
-HOT_CLONES
-static int gram_tile(const Scene *s, int t, GramState *st, GramTerms *gt, PairList *pl, const float *bg,
-                     int channel_sum, float *g_rows) {
-    const int count = s->tile_offsets[t + 1] - s->tile_offsets[t];
-    if (count == 0) return 0;
-    if (gram_forward_tile(s, t, st, gt, pl)) return 1;
-    memset(st->after, 0, sizeof(float) * (size_t)s->D * TPIX);
-    float *rows = g_rows + (int64_t)s->tile_offsets[t] * GRAM_ROW;
-    for (int k = count - 1; k >= 0; --k) {
-        const int j0 = pl->start[k], n = pl->start[k + 1] - j0;
-        float *row = rows + (int64_t)k * GRAM_ROW;
-        if (n == 0) {
-            memset(row, 0, sizeof(float) * GRAM_ROW);
-            continue;
-        }
-        const Splat g = load_splat(s, s->isect_gauss[s->tile_offsets[t] + k]);
-        gram_output_terms(s, st, gt, pl, j0, n, &g, bg, channel_sum);
-        gram_reduce_row(gt, (n + GRAM_LANES - 1) & ~(GRAM_LANES - 1), row);
-    }
-    return 0;
-}
-
-/* features [N, D]: C = D - 1 colour channels then camera depth; bg [C]; channel_sum 0 (per_channel) or 1.
- * Writes g_rows [M, GRAM_ROW]. Returns 0, 1 when out of memory, 2 when D < 2 (no colour channel). */
-int nbs_raster_gram(int width, int height, int tiles_x, int tiles_y, const int32_t *tile_offsets,
-                    const int32_t *isect_gauss, const float *means2d, const float *conics, const float *opacities,
-                    const float *features, int D, const float *bg, int channel_sum, float *g_rows, int num_threads) {
-    const Scene s = {width, height, tiles_x, tiles_y, D, tile_offsets, isect_gauss,
-                     means2d, conics, opacities, features};
-    const int n_tiles = tiles_x * tiles_y;
-    int failed = 0;
-    (void)num_threads;
-    if (D < 2) return 2;
-#pragma omp parallel num_threads(num_threads > 0 ? num_threads : 1)
-    {
-        GramState *st = (GramState *)aligned_alloc(64, sizeof(GramState));
-        GramTerms *gt = (GramTerms *)aligned_alloc(64, sizeof(GramTerms));
-        float *after = (float *)aligned_alloc(64, sizeof(float) * (size_t)D * TPIX);
-        PairList pl = {0, 0, NULL, NULL, NULL, NULL, NULL, NULL};
-        if (st == NULL || gt == NULL || after == NULL) {
-#pragma omp atomic write
-            failed = 1;
-        } else {
-            st->after = after;
+            st->g_f = g_f;
 #pragma omp for schedule(dynamic, 1)
             for (int t = 0; t < n_tiles; ++t) {
-                if (gram_tile(&s, t, st, gt, &pl, bg, channel_sum, g_rows)) {
+                if (!blocks_path) {
+                    backward_tile(&s, reach, t, st, out_T, out_last, grad_feat, grad_alpha, g_rows);
+                } else if (blocks_backward(&s, reach, t, &bs, out_T, out_last, grad_feat, grad_alpha, g_rows)) {
 #pragma omp atomic write
                     failed = 1;
                 }
             }
         }
-        pairs_free(&pl);
+        nbs_blocks_free(&bs);
         free(st);
-        free(gt);
+        free(g_feat);
         free(after);
+        free(g_f);
     }
+    free(reach);
+    free(packed);
     return failed;
+}
+
+/* The clone of the HOT_CLONES functions the loader picked: 2 = x86-64-v4 (AVX-512), 1 = AVX2, 0 = portable. */
+int nbs_raster_simd_level(void) {
+#if NBS_CLONES
+    __builtin_cpu_init();
+    if (__builtin_cpu_supports("x86-64-v4")) return 2;
+    if (__builtin_cpu_supports("avx2")) return 1;
+#endif
+    return 0;
 }
 
 int nbs_raster_openmp_threads(void) {
