@@ -61,6 +61,8 @@ SIGNATURES: dict[str, tuple[list, type | None]] = {
     "nbs_bin_count": ([_i, _p, _p, _p, _i, _i, _p, _p], ctypes.c_int64),
     "nbs_bin_fill": ([_i, _p, _p, _p, _p, _i, _i, _p, _p, _p, _p, _p, _p, _p], _i),
     "nbs_reduce_rows": ([_i, _i, _p, _p, _p, _p, _i], None),
+    "nbs_image_losses": ([_i, _i, _i, _p, _p, _p, _p, _p, _i, _p, _p, _p, _p, _p, _p, _p, _p, _p, _p, _p, _p, _p,
+                          _i], _i),
     "nbs_raster_openmp_threads": ([], _i),
     "nbs_raster_simd_level": ([], _i),
 }

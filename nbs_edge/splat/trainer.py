@@ -23,7 +23,7 @@ from torch import Tensor
 
 from nbs_edge.config import SplatConfig, TrainConfig
 from nbs_edge.errors import DataError
-from nbs_edge.splat import kernel
+from nbs_edge.splat import fused_losses, kernel
 from nbs_edge.splat import losses as L
 from nbs_edge.splat.camera_opt import CameraCorrections
 from nbs_edge.splat.checkpoint import read_checkpoint, write_checkpoint
@@ -162,31 +162,46 @@ class Trainer:
         terms: dict[str, Tensor] = {}
         rgb = out.color[..., :3]
         valid = view.valid_mask
-        if w.rgb_l1 > 0:
-            terms["rgb_l1"] = w.rgb_l1 * L.l1_loss(rgb, view.image, valid)
-        if w.ssim > 0:
-            terms["ssim"] = w.ssim * (1.0 - L.ssim(rgb, view.ssim_target()))
         depth = out.depth_normalized
+        depth_target, depth_mode = None, "none"
         if w.depth_mode != "none" and w.depth_weight > 0:
-            if w.depth_mode == "pearson" and view.pearson_target is not None:
-                terms["depth"] = w.depth_weight * L.pearson_depth_loss(depth, view.pearson_target, valid)
-            elif w.depth_mode == "mse" and view.depth is not None:
-                terms["depth"] = w.depth_weight * L.depth_mse_loss(depth, view.depth, valid)
-            elif w.depth_mode == "l1" and view.depth is not None:
-                terms["depth"] = w.depth_weight * L.depth_l1_loss(depth, view.depth, valid)
-        if w.depth_tv > 0:
-            terms["depth_tv"] = w.depth_tv * L.depth_tv_loss(depth)
+            depth_target = view.pearson_target if w.depth_mode == "pearson" else view.depth
+            depth_mode = w.depth_mode if depth_target is not None else "none"
+        normal_target = view.target_normals() if w.normal > 0 and out.normals is not None else None
+        use_mask = w.mask_bce > 0 and view.object_mask is not None and self.model.num_extras
+        if fused_losses.available(rgb):  # one native pass for the image terms (the same values as below)
+            f = fused_losses.image_losses(
+                rgb, view.image, valid, depth, depth_target, depth_mode, valid,
+                out.normals if normal_target is not None else None, *(normal_target or (None, None)),
+                out.color[..., 3] if use_mask else None, view.object_mask if use_mask else None)
+            image_terms = {"rgb_l1": (w.rgb_l1, f["l1"]), "ssim": (w.ssim, 1.0 - f["ssim"]),
+                           "depth": (w.depth_weight if depth_mode != "none" else 0.0, f["depth"]),
+                           "depth_tv": (w.depth_tv, f["depth_tv"]),
+                           "normal": (w.normal if normal_target is not None else 0.0, f["normal"]),
+                           "mask_bce": (w.mask_bce if use_mask else 0.0, f["mask_bce"])}
+            terms.update({name: weight * value for name, (weight, value) in image_terms.items() if weight > 0})
+        else:
+            if w.rgb_l1 > 0:
+                terms["rgb_l1"] = w.rgb_l1 * L.l1_loss(rgb, view.image, valid)
+            if w.ssim > 0:
+                terms["ssim"] = w.ssim * (1.0 - L.ssim(rgb, view.ssim_target()))
+            if depth_mode == "pearson":
+                terms["depth"] = w.depth_weight * L.pearson_depth_loss(depth, depth_target, valid)
+            elif depth_mode == "mse":
+                terms["depth"] = w.depth_weight * L.depth_mse_loss(depth, depth_target, valid)
+            elif depth_mode == "l1":
+                terms["depth"] = w.depth_weight * L.depth_l1_loss(depth, depth_target, valid)
+            if w.depth_tv > 0:
+                terms["depth_tv"] = w.depth_tv * L.depth_tv_loss(depth)
+            if normal_target is not None:
+                terms["normal"] = w.normal * L.normal_loss(out.normals, normal_target[0], normal_target[1])
+            if use_mask:
+                terms["mask_bce"] = w.mask_bce * L.mask_bce_loss(out.color[..., 3], view.object_mask, valid)
         n = self.model.num_gaussians
         if w.scale_reg > 0 and n and step % w.scale_reg_every == 0:
             terms["scale_reg"] = w.scale_reg * L.scale_ratio_loss(self.model.scales, w.scale_reg_ratio)
-        if w.normal > 0 and out.normals is not None:
-            target = view.target_normals()
-            if target is not None:
-                terms["normal"] = w.normal * L.normal_loss(out.normals, target[0], target[1])
         if w.flatten > 0 and n:
             terms["flatten"] = w.flatten * L.flatten_loss(self.model.scales)
-        if w.mask_bce > 0 and view.object_mask is not None and self.model.num_extras:
-            terms["mask_bce"] = w.mask_bce * L.mask_bce_loss(out.color[..., 3], view.object_mask, valid)
         if self.cameras.enabled and self.cfg.camera_opt.l2 > 0:
             terms["camera_l2"] = self.cfg.camera_opt.l2 * self.cameras.penalty(index)
         return terms
