@@ -63,6 +63,8 @@ SIGNATURES: dict[str, tuple[list, type | None]] = {
     "nbs_reduce_rows": ([_i, _i, _p, _p, _p, _p, _i], None),
     "nbs_image_losses": ([_i, _i, _i, _p, _p, _p, _p, _p, _i, _p, _p, _p, _p, _p, _p, _p, _p, _p, _p, _p, _p, _p,
                           _i], _i),
+    "nbs_raster_block_pairs": ([_i, _i, _i, _i, _i, _p, _p, _p, _p, _p, _i], ctypes.c_int64),
+    "nbs_raster_fma_ceiling": ([_i, _i], ctypes.c_int64),
     "nbs_raster_openmp_threads": ([], _i),
     "nbs_raster_simd_level": ([], _i),
 }
@@ -339,3 +341,28 @@ def gram_kernel(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tens
         rgb = tri.index_select(1, _SYM6).reshape(N, 6, 6)
         depth = tri.index_select(1, _SYM7).reshape(N, 7, 7)
         return GramStats(rgb=rgb, depth=depth, w2=tri[:, GRAM_ROW - 1].clone())
+
+
+def block_pairs(means2d: Tensor, conics: Tensor, opacities: Tensor, bins: TileBins) -> int:
+    """Pixel-Gaussian pair evaluations the compositing is given for these bins (16 per 4x4 block and Gaussian whose
+    alpha >= 1/255 box touches it; the forward stops saturated blocks early, so it evaluates at most this many)."""
+    inputs = (bins.tile_offsets.contiguous(), bins.isect_gauss.contiguous(), means2d.detach().float().contiguous(),
+              conics.detach().float().contiguous(), opacities.detach().float().contiguous())
+    return int(library().nbs_raster_block_pairs(means2d.shape[0], bins.width, bins.height, bins.tiles_x, bins.tiles_y,
+                                                *(_ptr(t) for t in inputs), kernel_threads()))
+
+
+def fma_ceiling_pairs_per_s(seconds: float = 0.3, threads: int | None = None) -> float:
+    """Pairs per second of the compositing's per-pair arithmetic (forward and backward) in a tight register loop
+    on ``threads`` OpenMP threads (default: ``kernel_threads()``): this CPU's limit for the kernel's work."""
+    import time
+
+    lib, n = library(), threads or kernel_threads()
+    iters = 1 << 14
+    while True:
+        t0 = time.perf_counter()
+        pairs = int(lib.nbs_raster_fma_ceiling(iters, n))
+        dt = time.perf_counter() - t0
+        if dt >= seconds or iters >= 1 << 30:
+            return pairs / dt
+        iters *= 2

@@ -169,7 +169,8 @@ class Trainer:
             depth_mode = w.depth_mode if depth_target is not None else "none"
         normal_target = view.target_normals() if w.normal > 0 and out.normals is not None else None
         use_mask = w.mask_bce > 0 and view.object_mask is not None and self.model.num_extras
-        if fused_losses.available(rgb):  # one native pass for the image terms (the same values as below)
+        # one native pass for the image terms (the same values as below); kernel-v1 / reference keep torch's losses
+        if self.backend in ("auto", "kernel") and fused_losses.available(rgb):
             f = fused_losses.image_losses(
                 rgb, view.image, valid, depth, depth_target, depth_mode, valid,
                 out.normals if normal_target is not None else None, *(normal_target or (None, None)),

@@ -113,55 +113,54 @@ int nbs_blocks_reserve(BlockScratch *bs, int K) {
     if (K <= bs->cap) return 0;
     int cap = bs->cap > 0 ? bs->cap : 1024;
     while (cap < K) cap *= 2;
-    int32_t *ent = (int32_t *)realloc(bs->ent, sizeof(int32_t) * (size_t)cap * NBLOCKS);
-    if (ent != NULL) bs->ent = ent;
-    int32_t *box = (int32_t *)realloc(bs->box, sizeof(int32_t) * (size_t)cap * 4);
-    if (box != NULL) bs->box = box;
-    if (ent == NULL || box == NULL) return 1;
+    int32_t *ent = (int32_t *)realloc(bs->ent, sizeof(int32_t) * ((size_t)cap * NBLOCKS + 1));
+    if (ent == NULL) return 1;
+    bs->ent = ent;
     bs->cap = cap;
     return 0;
 }
 
 void nbs_blocks_free(BlockScratch *bs) {
     free(bs->ent);
-    free(bs->box);
     free(bs->buf);
 }
 #endif
 
-/* Build tile t's per-block lists; returns the tile's Gaussian count, or -1 (out of memory). */
+/* Build tile t's per-block lists (block b: ent[b * cap .. b * cap + cnt[b]), depth order); returns the tile's
+ * Gaussian count, or -1 (out of memory). Branch-free: every Gaussian is offered to all 16 blocks and kept where
+ * its Reach box (in whole blocks) covers the block, so no mispredicted branch per Gaussian. */
 static int blocks_setup(const Scene *s, const Reach *reach, int t, BlockScratch *bs) {
     const int start = s->tile_offsets[t], K = s->tile_offsets[t + 1] - start;
-    const int x0 = (t % s->tiles_x) * TILE, y0 = (t / s->tiles_x) * TILE;
-    if (nbs_blocks_reserve(bs, K)) return -1;
-    int32_t count[NBLOCKS];
-    memset(count, 0, sizeof(count));
+    const float x0 = (float)((t % s->tiles_x) * TILE), y0 = (float)((t / s->tiles_x) * TILE);
     (void)reach;
+    if (nbs_blocks_reserve(bs, K)) return -1;
+    int32_t cnt[NBLOCKS];
+    memset(cnt, 0, sizeof(cnt));
+    int32_t *ent = bs->ent;
+    const int cap = bs->cap;
     for (int k = 0; k < K; ++k) {
         const float *P = bs->packed + (size_t)(start + k) * PAR;
-        const Reach re = {P[REACH_AT], P[REACH_AT + 1], P[REACH_AT + 2], P[REACH_AT + 3], (int32_t)P[REACH_AT + 4]};
-        int32_t *bx = bs->box + 4 * (size_t)k; /* block columns [bx[0], bx[1]], block rows [bx[2], bx[3]] */
-        int r0, r1, c0, c1;
-        if (reach_box(&re, x0, y0, &r0, &r1, &c0, &c1)) {
-            bx[0] = c0 / BSIDE;
-            bx[1] = c1 / BSIDE;
-            bx[2] = r0 / BSIDE;
-            bx[3] = r1 / BSIDE;
-        } else {
-            bx[0] = bx[2] = 1;
-            bx[1] = bx[3] = 0;
+        const int kind = (int)P[REACH_AT + 4];
+        /* tile-local pixel range [c0, c1] x [r0, r1] (kind 2: the whole tile, kind 0: nothing), then whole blocks */
+        float c0 = ceilf(P[REACH_AT] - x0), c1 = floorf(P[REACH_AT + 1] - x0);
+        float r0 = ceilf(P[REACH_AT + 2] - y0), r1 = floorf(P[REACH_AT + 3] - y0);
+        c0 = kind == 2 ? 0.0f : (c0 < 0.0f ? 0.0f : c0);
+        r0 = kind == 2 ? 0.0f : (r0 < 0.0f ? 0.0f : r0);
+        c1 = kind == 2 ? TILE - 1.0f : (c1 > TILE - 1.0f ? TILE - 1.0f : c1);
+        r1 = kind == 2 ? TILE - 1.0f : (r1 > TILE - 1.0f ? TILE - 1.0f : r1);
+        const int live = kind != 0 && c0 <= c1 && r0 <= r1;
+        const int bx0 = (int)c0 / BSIDE, bx1 = live ? (int)c1 / BSIDE : -1;
+        const int by0 = (int)r0 / BSIDE, by1 = live ? (int)r1 / BSIDE : -1;
+        for (int b = 0; b < NBLOCKS; ++b) {
+            const int bx = b % (TILE / BSIDE), by = b / (TILE / BSIDE);
+            const int in = (bx >= bx0) & (bx <= bx1) & (by >= by0) & (by <= by1);
+            ent[b * cap + cnt[b]] = k;
+            cnt[b] += in;
         }
-        for (int by = bx[2]; by <= bx[3]; ++by)
-            for (int bc = bx[0]; bc <= bx[1]; ++bc) count[by * (TILE / BSIDE) + bc]++;
     }
-    bs->off[0] = 0;
-    for (int b = 0; b < NBLOCKS; ++b) bs->off[b + 1] = bs->off[b] + count[b];
-    int32_t pos[NBLOCKS];
-    for (int b = 0; b < NBLOCKS; ++b) pos[b] = bs->off[b];
-    for (int k = 0; k < K; ++k) {
-        const int32_t *bx = bs->box + 4 * (size_t)k;
-        for (int by = bx[2]; by <= bx[3]; ++by)
-            for (int bc = bx[0]; bc <= bx[1]; ++bc) bs->ent[pos[by * (TILE / BSIDE) + bc]++] = k;
+    for (int b = 0; b < NBLOCKS; ++b) {
+        bs->off[b] = b * cap;
+        bs->cnt[b] = cnt[b];
     }
     return K;
 }
@@ -209,7 +208,7 @@ NBS_INLINE int forward_tile(const Scene *s, const Reach *reach, int t, BlockScra
         vf T = (vf){} + 1.0f, acc[BLOCKS_DMAX];
         for (int d = 0; d < DD; ++d) acc[d] = (vf){};
         const int32_t *ents = bs->ent + bs->off[b];
-        const int n = bs->off[b + 1] - bs->off[b];
+        const int n = bs->cnt[b];
         for (int i = 0; i < n; ++i) {
             const int k = ents[i];
             const float *P = tile_rec + (size_t)k * PAR;
@@ -218,7 +217,6 @@ NBS_INLINE int forward_tile(const Scene *s, const Reach *reach, int t, BlockScra
             const vf raw = P[5] * vexp(-sigma);
             const vf alpha = vsel(raw < ALPHA_MAX, raw, (vf){} + ALPHA_MAX);
             const vi ok = active & ~negative(sigma) & nonneg_ge(raw, ALPHA_MIN); /* == alpha >= ALPHA_MIN */
-            if (!vany(ok)) continue;
             const vf next_T = T * (1.0f - alpha);
             const vi stop = ok & (next_T <= T_STOP);
             const vi contrib = ok & ~stop;
@@ -227,7 +225,7 @@ NBS_INLINE int forward_tile(const Scene *s, const Reach *reach, int t, BlockScra
             last = vseli(contrib, (vi){} + (k + 1), last);
             active = active & ~stop;
             for (int d = 0; d < DD; ++d) acc[d] += w * P[6 + d];
-            if (!vany(active)) break;
+            if ((i & 7) == 7 && !vany(active)) break; /* every pixel of the block saturated (rarely checked: a branch) */
         }
         float Tl[BLOCK_LANES], al[BLOCKS_DMAX][BLOCK_LANES];
         int32_t ll[BLOCK_LANES], xs[BLOCK_LANES], ys[BLOCK_LANES];
@@ -305,7 +303,7 @@ NBS_INLINE int backward_tile(const Scene *s, const Reach *reach, int t, BlockScr
         for (int d = 0; d < BLOCKS_DMAX; ++d) st[b].after[d] = (vf){};
         /* entries at or past the block's last contributor change nothing: start below them */
         const int32_t *ents = bs->ent + bs->off[b];
-        int c = bs->off[b + 1] - bs->off[b];
+        int c = bs->cnt[b];
         while (c > 0 && ents[c - 1] >= block_max) --c;
         st[b].cursor = c;
         k_max = block_max > k_max ? block_max : k_max;
@@ -337,7 +335,6 @@ NBS_INLINE int backward_tile(const Scene *s, const Reach *reach, int t, BlockScr
                 const vf raw = P[5] * e;
                 const vf alpha = vsel(raw < ALPHA_MAX, raw, (vf){} + ALPHA_MAX);
                 const vi ok = (last > k) & ~negative(sigma) & nonneg_ge(raw, ALPHA_MIN);
-                if (!vany(ok)) continue; /* T, the sums and the row are unchanged */
                 const vf m_ok = vsel(ok, (vf){} + 1.0f, (vf){});
                 const vf m_free = vsel(ok & nonneg_le(raw, ALPHA_MAX), (vf){} + 1.0f, (vf){});
                 const vf a = m_ok * alpha;
@@ -387,4 +384,49 @@ int BLOCKS_NAME(nbs_blocks_backward_tile)(const Scene *s, const Reach *reach, in
     default:
         return backward_tile(s, reach, t, bs, out_T, out_last, grad_feat, grad_alpha, g_rows, BLOCKS_DMAX);
     }
+}
+
+/* The machine's limit for this work: the forward and backward per-pair arithmetic of the loops above (sigma,
+ * exp, alpha, transmittance, 4 features, the gradient terms) on data held in registers, no memory traffic.
+ * Each thread runs `iters` Gaussians over one 16-pixel block; returns the number of pairs evaluated. */
+int64_t BLOCKS_NAME(nbs_blocks_ceiling)(int iters, int num_threads) {
+    int64_t total = 0;
+    float sink = 0.0f;
+#pragma omp parallel NBS_THREADS(num_threads) reduction(+ : total, sink)
+    {
+        const BlockPixels bp = block_pixels(0, 0, 5);
+        vf T = (vf){} + 1.0f, acc[4] = {(vf){}, (vf){}, (vf){}, (vf){}}, s6[6] = {(vf){}};
+        float P[PAR] = {2.1f, 2.3f, 0.21f, 0.013f, 0.19f, 0.7f, 0.3f, 0.5f, 0.2f, 1.7f};
+        for (int i = 0; i < iters; ++i) {
+            P[0] += 1e-7f; /* a new Gaussian each time (no loop-invariant hoisting) */
+            vf dx, dy;
+            const vf sigma = block_sigma(P, &bp, &dx, &dy);
+            const vf e = vexp(-sigma);
+            const vf raw = P[5] * e;
+            const vf alpha = vsel(raw < ALPHA_MAX, raw, (vf){} + ALPHA_MAX);
+            const vi ok = ~negative(sigma) & nonneg_ge(raw, ALPHA_MIN);
+            const vf a = vsel(ok, alpha, (vf){});
+            const vf rr = 1.0f / (1.0f - a);
+            const vf w = a * T;
+            T = T * (1.0f - a) + 1e-3f; /* stays away from 0 */
+            vf v_alpha = rr;
+            for (int d = 0; d < 4; ++d) {
+                acc[d] += w * P[6 + d];
+                v_alpha += (P[6 + d] * T - acc[d] * rr) * w;
+            }
+            const vf v_sigma = -raw * v_alpha;
+            s6[0] += (P[2] * dx + P[3] * dy) * v_sigma;
+            s6[1] += (P[3] * dx + P[4] * dy) * v_sigma;
+            s6[2] += 0.5f * dx * dx * v_sigma;
+            s6[3] += dx * dy * v_sigma;
+            s6[4] += 0.5f * dy * dy * v_sigma;
+            s6[5] += e * v_alpha;
+        }
+        vf out = T;
+        for (int d = 0; d < 4; ++d) out += acc[d];
+        for (int j = 0; j < 6; ++j) out += s6[j];
+        sink += vtotal(out);
+        total += (int64_t)iters * BLOCK_LANES;
+    }
+    return sink == 12345.678f ? total + 1 : total; /* keeps the loop alive */
 }

@@ -375,6 +375,40 @@ int nbs_raster_simd_level(void) {
     return 0;
 }
 
+/* Pair evaluations the block-vector path is given for these bins: 16 per (block, Gaussian) list entry (the
+ * forward stops a block early once its pixels are saturated, so it evaluates at most this many). */
+int64_t nbs_raster_block_pairs(int N, int width, int height, int tiles_x, int tiles_y, const int32_t *tile_offsets,
+                               const int32_t *isect_gauss, const float *means2d, const float *conics,
+                               const float *opacities, int num_threads) {
+    const Scene s = {width, height, tiles_x, tiles_y, 0, tile_offsets, isect_gauss, means2d, conics, opacities, NULL};
+    Reach *reach = reach_table(&s, N, num_threads);
+    if (reach == NULL) return -1;
+    int64_t pairs = 0;
+#pragma omp parallel for NBS_THREADS(num_threads) schedule(dynamic, 1) reduction(+ : pairs)
+    for (int t = 0; t < tiles_x * tiles_y; ++t) {
+        const int x0 = (t % tiles_x) * TILE, y0 = (t / tiles_x) * TILE;
+        for (int k = tile_offsets[t]; k < tile_offsets[t + 1]; ++k) {
+            int r0, r1, c0, c1;
+            if (reach_box(&reach[isect_gauss[k]], x0, y0, &r0, &r1, &c0, &c1))
+                pairs += (int64_t)(c1 / 4 - c0 / 4 + 1) * (r1 / 4 - r0 / 4 + 1) * BLOCK_LANES;
+        }
+    }
+    free(reach);
+    return pairs;
+}
+
+/* The ceiling loop (composite_blocks.c) of the instruction set the block path runs; returns its pair count. */
+int64_t nbs_raster_fma_ceiling(int iters, int num_threads) {
+    int level = nbs_raster_simd_level();
+    level = level < nbs_raster_isa_cap ? level : nbs_raster_isa_cap;
+#if NBS_CLONES
+    if (level >= 2) return nbs_blocks_ceiling_v4(iters, num_threads);
+    if (level == 1) return nbs_blocks_ceiling_avx2(iters, num_threads);
+#endif
+    (void)level;
+    return nbs_blocks_ceiling_base(iters, num_threads);
+}
+
 int nbs_raster_openmp_threads(void) {
 #ifdef _OPENMP
     return omp_get_max_threads();

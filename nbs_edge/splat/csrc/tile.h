@@ -202,9 +202,8 @@ static inline Reach *reach_table(const Scene *s, int N, int num_threads) {
 typedef struct {
     int cap;             /* Gaussians the arrays hold */
     const float *packed; /* [M][20] packed record per intersection (nbs_blocks_pack, shared by the threads) */
-    int32_t *ent;   /* [cap * 16] per-block lists: block b owns ent[off[b] .. off[b + 1]) */
-    int32_t *box;   /* [cap][4] blocks reached */
-    int32_t off[17];
+    int32_t *ent;   /* [cap * 16 + 1] per-block lists: block b owns ent[off[b] .. off[b] + cnt[b]) */
+    int32_t off[16], cnt[16];
     void *buf;      /* backward: per-lane gradient sums of a chunk of Gaussians */
 } BlockScratch;
 
@@ -221,7 +220,8 @@ typedef int (*BlocksBackwardFn)(const Scene *s, const Reach *reach, int t, Block
                                                    float *, int32_t *);                                         \
     NBS_INTERNAL int nbs_blocks_backward_tile_##isa(const Scene *, const Reach *, int, BlockScratch *,          \
                                                     const float *, const int32_t *, const float *, const float *, \
-                                                    float *);
+                                                    float *);                                   \
+    NBS_INTERNAL int64_t nbs_blocks_ceiling_##isa(int, int);
 BLOCKS_DECLARE(base)
 #if NBS_CLONES
 BLOCKS_DECLARE(avx2)
