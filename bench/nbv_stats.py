@@ -18,6 +18,7 @@ PAIRS = [("fisher-depth", "random"), ("fisher-depth", "farthest"), ("fisher-dept
 PAPER_PSNR = {"random": 23.68, "farthest": None, "fisher-rgb": 24.36, "fisher-depth": 24.64, "fisher-combined": 24.73,
               "fisher-combined-hessian": None}
 DEFAULT_KEY = grid_key(1e-6, "per_parameter")
+NOTES = "nbv_notes.md"  # appended to every nbv table written in bench/results/
 
 
 def summarise(runs: list[dict]) -> dict[str, dict[str, dict[str, float]]]:
@@ -162,6 +163,9 @@ def write_markdown(doc: dict, path: Path) -> None:
                   f"({'measured' if cs['rebuild_measured'] else 'estimated from the per-view cost'}), "
                   f"actions {cs['actions']}.", ""]
     lines += [f"Command: `{doc.get('command')}`", ""]
+    notes = path.parent / NOTES
+    if notes.is_file():  # the hand-written analysis of the development seeds (what was found and tried)
+        lines += [notes.read_text().rstrip(), ""]
     path.write_text("\n".join(lines) + "\n")
 
 
