@@ -117,7 +117,8 @@ def build_trial(scene: str, seed: int, sizes: Sizes, method: str = "auto", sims:
     cam = _CaptureCamera()
     truth = SimTruth(cfg, world, cam)
     models = truth.prior_models()
-    pipeline = PriorPipeline.from_config(cfg.priors, models.mono_depth, models.masks, models.object_masker)
+    pipeline = PriorPipeline.from_config(cfg.priors, models.mono_depth, models.masks, models.object_masker,
+                                         (cfg.camera.depth_noise_base_m, cfg.camera.depth_noise_quadratic))
     initial_idx, pool_idx = split_capture(sizes.capture_views, sizes.initial_views, seed)
     # a capture index is also the frame seq: noise and prior-sim seeds follow it, as in a real capture
     sim_views = {i: world.camera_view(i, plan.T_base_camera[i], cfg.camera.id) for i in initial_idx + pool_idx}

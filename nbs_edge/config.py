@@ -58,6 +58,10 @@ class CameraConfig(Section):
     intrinsics_file: str | None = Field(
         None, description="intrinsics JSON from `nbs-edge calibrate intrinsics`; preferred over the factory "
         "calibration, refused when written for another camera serial")
+    depth_noise_base_m: float = Field(0.002, ge=0, le=1, description="the camera's depth noise std at 0 m (m, <= 1); "
+                                      "the priors' alignment judges sensor readings by sigma(z) = base + quadratic z^2")
+    depth_noise_quadratic: float = Field(0.004, ge=0, le=1, description="growth of the depth noise std with z^2 "
+                                         "(1/m, <= 1; stereo: sigma_d / (f b), e.g. 0.1 px / (450 px * 0.075 m))")
 
 
 class TactileConfig(Section):
@@ -444,8 +448,6 @@ class AlignmentConfig(Section):
     relabel_radius_px: int = Field(2, ge=0, description="how far (px) a pixel may look for that mask")
     keep_sensor: bool = Field(True, description="where no mask's fit explains a corroborated sensor reading, "
                               "keep the reading (needs relabel_sigmas > 0)")
-    sensor_noise_base_m: float = Field(0.002, ge=0, description="sensor depth noise std at 0 m (relabelling)")
-    sensor_noise_quadratic: float = Field(0.004, ge=0, description="sensor noise std grows by this * z^2 (m per m^2)")
 
 
 class LiftingConfig(Section):

@@ -282,6 +282,7 @@ def align_depth(
     cfg: AlignmentConfig | None = None,
     previous_global: AffineFit | None = None,
     view_id: int | str = 0,
+    sensor_noise: tuple[float, float] = (0.002, 0.004),
 ) -> AlignmentResult:
     """Align monocular depth to sensor depth, globally and per mask.
 
@@ -290,6 +291,8 @@ def align_depth(
     masks: [M, H, W] bool automatic masks in order (the later wins), or None
     object_mask: [H, W] bool, appended after the masks
     previous_global: global fit to reuse when this frame has no sensor depth
+    sensor_noise: (base m, quadratic 1/m) of the camera's depth noise std sigma(z) = base + quadratic z^2
+        (``camera.depth_noise_*``): the boundary correction trusts a reading within ``relabel_sigmas`` of it
     Raises DataError when shapes disagree.
     """
     cfg = cfg or AlignmentConfig()
@@ -360,7 +363,7 @@ def align_depth(
 
     # boundary correction by the sensor (off when relabel_sigmas is 0)
     correct = cfg.relabel_sigmas > 0
-    bound = sensor_noise_bound(sensor, cfg.relabel_sigmas, cfg.sensor_noise_base_m, cfg.sensor_noise_quadratic)
+    bound = sensor_noise_bound(sensor, cfg.relabel_sigmas, *sensor_noise)
     frozen = object_mask if (object_mask is not None and cfg.specular_object) else None
     relabelled = kept = 0
     if correct:

@@ -93,8 +93,10 @@ class PriorPipeline:
         mono: MonoDepth,
         masks: MaskGenerator | None = None,
         object_masker: ObjectMasker | None = None,
+        sensor_noise: tuple[float, float] = (0.002, 0.004),
     ) -> None:
         self.cfg = cfg
+        self.sensor_noise = sensor_noise  # the camera's depth noise (base m, quadratic 1/m): camera.depth_noise_*
         self.mono = mono
         self.masks = masks
         self.object_masker = object_masker
@@ -108,6 +110,7 @@ class PriorPipeline:
         twin_mono: MonoDepth | None = None,
         twin_masks: MaskGenerator | None = None,
         twin_object: ObjectMasker | None = None,
+        sensor_noise: tuple[float, float] = (0.002, 0.004),
     ) -> PriorPipeline:
         """Backends from ``cfg``; ``sim`` (and ``auto``, when given) take the twin's models. Models are
         opened (and checked) here, so a bad model file fails at start-up."""
@@ -118,7 +121,7 @@ class PriorPipeline:
         else:
             sam = getattr(masks, "model", None) if cfg.masks.type == "sam2" else None
             obj = ObjectMaskTracker(cfg.masks, sam=sam)
-        return cls(cfg, mono, masks, obj)
+        return cls(cfg, mono, masks, obj, sensor_noise)
 
     def process(self, view: PriorView, object_prompt: tuple[float, float] | None = None) -> ViewPriors:
         """All priors of ``view``. ``object_prompt`` (u, v) starts the object track (first view)."""
@@ -143,7 +146,8 @@ class PriorPipeline:
 
         t0 = time.perf_counter()
         aligned = align_depth(mono, view.depth, masks, kind=self.mono.output_kind, object_mask=object_mask,
-                              cfg=self.cfg.alignment, previous_global=self._last_global, view_id=view.view_id)
+                              cfg=self.cfg.alignment, previous_global=self._last_global, view_id=view.view_id,
+                              sensor_noise=self.sensor_noise)
         if aligned.report.global_source == "fitted":
             self._last_global = aligned.report.global_fit
         timings["alignment"] = time.perf_counter() - t0

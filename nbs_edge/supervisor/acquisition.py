@@ -164,6 +164,9 @@ class Acquisition:
             "round": k, "step": run.thread.step, "strategy": sel.strategy, "scores": sel.scores,
             "n_scored": sel.n_scored, "elapsed_s": sel.elapsed, "estimate": sel.estimate, "best": sel.best,
             "errors": {str(i): e for i, e in sel.errors.items()},
+            # share of each score from Gaussians no training view has seen (the 1/lambda term), and the
+            # candidates it dominates (over half of the score)
+            "unseen_share": [None if x != x else x for x in sel.unseen_share], "lambda_dominated": sel.lambda_dominated,
             "candidates": [c.T_base_camera.tolist() for c in cands]}, time.monotonic_ns(), schema_name="nbs.Selection")
 
         async def take(cand: CandidatePose) -> Acquired:

@@ -111,8 +111,9 @@ class Supervisor:
             self._resume_plan = await asyncio.to_thread(bootstrap.plan_resume, run)
         self._open_recording(run)
         models = self.rig.truth.prior_models()
-        run.pipeline = await asyncio.to_thread(PriorPipeline.from_config, self.cfg.priors, *(
-            (models.mono_depth, models.masks, models.object_masker) if models is not None else ()))
+        twin = (models.mono_depth, models.masks, models.object_masker) if models is not None else (None, None, None)
+        noise = (self.cfg.camera.depth_noise_base_m, self.cfg.camera.depth_noise_quadratic)
+        run.pipeline = await asyncio.to_thread(PriorPipeline.from_config, self.cfg.priors, *twin, noise)
         self.acquisition = Acquisition(run)
         self.notifier.ready("devices up; " + ("resuming" if self.resume else "initial views"))
         try:

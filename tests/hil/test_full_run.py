@@ -91,6 +91,9 @@ def test_recording_is_complete_and_valid(finished_run):
     for sel in selections:
         assert len(sel["scores"]) == len(sel["candidates"]) >= 1
         assert sel["n_scored"] >= 1 and sel["best"] is not None
+        scored = [x for x in sel["unseen_share"] if x is not None]  # fisher-depth: the 1/lambda share, reported
+        assert len(sel["unseen_share"]) == len(sel["candidates"]) and scored and all(0 <= x <= 1 for x in scored)
+        assert set(sel["lambda_dominated"]) == {i for i, x in enumerate(sel["unseen_share"]) if x is not None and x > 0.5}
 
 
 def test_budgets_are_recorded_as_events(tmp_path):

@@ -42,6 +42,14 @@ def test_leaked_pixels_move_to_the_mask_whose_fit_explains_their_reading():
     assert on.report.sensor_kept == 0  # every contradiction was explained by a neighbour's fit
 
 
+def test_the_cameras_noise_model_sets_what_counts_as_a_contradiction():
+    """sigma(z) comes from the caller (camera.depth_noise_*): a noisy camera's readings cannot overrule the fit."""
+    x, y, masks = two_halves(leak=2)
+    precise = align_depth(x, y, masks, sensor_noise=(0.002, 0.004))
+    noisy = align_depth(x, y, masks, sensor_noise=(0.2, 0.0))  # 3 sigma = 0.6 m: every reading is "within noise"
+    assert precise.report.relabelled == 2 * H and noisy.report.relabelled == 0
+
+
 def test_noise_free_consistent_data_is_left_alone():
     x, y, masks = two_halves(leak=0)
     r = align_depth(x, y, masks)
