@@ -99,3 +99,13 @@ def test_a_kortex_twin_port_in_use_fails_before_anything_moves(tmp_path):
     assert res.exit_code == 1
     assert f"cannot listen on 127.0.0.1:{port}" in res.output and "twin_port" in res.output
     assert not (tmp_path / "s" / "state.json").exists()  # nothing captured, nothing trained
+
+
+def test_a_config_error_found_only_at_run_time_exits_2(tmp_path, monkeypatch):
+    """Kortex credentials are read when the arm connects: missing, that is still a config error (no restart loop)."""
+    monkeypatch.delenv("NBS_KORTEX_USERNAME", raising=False)
+    monkeypatch.delenv("NBS_KORTEX_PASSWORD", raising=False)
+    cfg = _config_file(tmp_path, arm={"type": "kortex", "port": 1})
+    res = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(tmp_path / "s"), "--quiet"])
+    assert res.exit_code == 2
+    assert "credentials missing" in res.output and "NBS_KORTEX_PASSWORD" in res.output
