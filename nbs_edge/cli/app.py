@@ -19,7 +19,7 @@ _GROUPS: list[tuple[str, str | None]] = [
     ("nbs_edge.cli.record_cmd", "record"),
     ("nbs_edge.cli.plan_cmd", "plan"),
     ("nbs_edge.cli.run_cmd", None),
-    ("nbs_edge.cli.calibrate_cmd", "calibrate"),
+    ("nbs_edge.cli.calibrate", "calibrate"),
 ]
 
 
