@@ -69,6 +69,21 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def git_commit() -> str:
+    """The checkout's HEAD commit, with "-dirty" when nbs_edge/ or bench/ has uncommitted changes; "unknown" outside git."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True,
+                              timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "nbs_edge", "bench", "build_ext_config.py"],
+                               cwd=root, capture_output=True, text=True, check=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head + ("-dirty" if dirty else "")
+
+
 def write_results(name: str, rows: list[dict]) -> Path:
     """Write rows to bench/results/<name>.json (atomically) and return the path."""
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)

@@ -340,6 +340,8 @@ class FisherConfig(Section):
     batch_k: int = Field(1, gt=0, description="views chosen per selection (greedy)")
     method: Literal["auto", "exact", "gram", "hutchinson"] = Field(
         "auto", description="Hessian method: auto = kernel Gram mode if built, Hutchinson on GPU, else exact torch")
+    depth_target: Literal["normalized", "expected"] = Field(
+        "normalized", description="depth whose Hessian is taken: D / alpha (what the trainer supervises) or D")
 
     model_config = ConfigDict(extra="forbid", validate_assignment=True, populate_by_name=True)
 

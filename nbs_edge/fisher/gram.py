@@ -11,6 +11,10 @@ so one view's exact Gauss-Newton diagonal in s-space needs only the Grams
     depth [N, 7, 7] = sum_p g g^T,        g = (dD_p/dalpha q, w_ip)
     w2    [N]       = sum_p w_ip^2        (colour coefficients: dC_pk/dc_ik = w_ip)
 
+The depth output D_p is the alpha-normalised depth D_p / A_p that the trainer supervises (``normalized``,
+A_p = 1 - T_final, 0 where A_p <= 1e-6): dD_n/dalpha = (T_i z - (after_z + T_final D_n) / (1 - alpha)) / A
+and dD_n/dz = w / A; or the expected depth sum_i w_i z_i itself (``expected``).
+
 ``gram_torch`` computes them with the reference rasterizer's exact tiling, masks and cut-offs (so it
 matches autograd through ``backend="reference"``); a compiled Gram mode of the kernel returns the
 same ``GramStats`` from the same arguments and plugs in behind ``hessian.exact_hessian``.
@@ -26,9 +30,11 @@ from nbs_edge.splat.binning import TileBins
 from nbs_edge.splat.reference import ALPHA_MAX, ALPHA_MIN, T_STOP, tile_pixel_centres
 from nbs_edge.splat.types import GramStats
 
-__all__ = ["VARIANTS", "GramStats", "gram_torch"]
+__all__ = ["DEPTH_TARGETS", "VARIANTS", "GramStats", "gram_torch"]
 
 VARIANTS = ("per_channel", "channel_sum")
+DEPTH_TARGETS = ("normalized", "expected")
+DEPTH_ALPHA_EPS = 1e-6  # rasterize.ALPHA_EPS: depth_normalized is 0 (and constant) below it
 CHUNK_ELEMENTS = 1 << 20  # bound on tiles * longest tile * 256 per chunk
 TILE_PIXELS = 256
 
@@ -44,10 +50,13 @@ def _chunks(tiles: Tensor, lengths: list[int], bound: int) -> list[tuple[Tensor,
 
 
 def gram_torch(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tensor, depths: Tensor,
-               bins: TileBins, background: Tensor | None = None, variant: str = "per_channel") -> GramStats:
+               bins: TileBins, background: Tensor | None = None, variant: str = "per_channel",
+               depth_target: str = "normalized") -> GramStats:
     """means2d [N,2], conics [N,3], opacities [N], colors [N,C], depths [N], bins -> GramStats (no autograd)."""
     if variant not in VARIANTS:
         raise DataError(f"gram: variant must be one of {VARIANTS}, got {variant!r}")
+    if depth_target not in DEPTH_TARGETS:
+        raise DataError(f"gram: depth_target must be one of {DEPTH_TARGETS}, got {depth_target!r}")
     N, C = colors.shape
     dtype = colors.dtype
     bg = colors.new_zeros(C) if background is None else background.to(colors)
@@ -63,13 +72,13 @@ def gram_torch(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tenso
     with torch.no_grad():
         for chunk, k_max in _chunks(tiles, counts[tiles].tolist(), CHUNK_ELEMENTS):
             _accumulate_tiles(out, means2d, conics, opacities, features, bg_f, bins, chunk, offsets, counts,
-                              k_max, variant)
+                              k_max, variant, depth_target == "normalized")
     return out
 
 
 def _accumulate_tiles(out: GramStats, means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tensor,
                       bg_f: Tensor, bins: TileBins, chunk: Tensor, offsets: Tensor, counts: Tensor, k_max: int,
-                      variant: str) -> None:
+                      variant: str, depth_normalized: bool) -> None:
     """Add the Grams of the tiles ``chunk`` [T] (slots K = k_max, pixels P = 256) into ``out``."""
     dtype = features.dtype
     slot = torch.arange(k_max, device=chunk.device)
@@ -92,6 +101,10 @@ def _accumulate_tiles(out: GramStats, means2d: Tensor, conics: Tensor, opacities
     t_before = torch.cat((torch.ones_like(trans[:, :1]), trans[:, :-1]), dim=1)
     w = a * t_before  # [T, K, P]
     t_final = trans[:, -1]  # [T, P]
+    coverage = 1.0 - t_final
+    inv_cov = torch.where(coverage > DEPTH_ALPHA_EPS, 1.0 / coverage.clamp_min(DEPTH_ALPHA_EPS),
+                          torch.zeros_like(coverage))  # [T, P]
+    depth_n = torch.einsum("tkp,tk->tp", w, features[g][..., -1]) * inv_cov  # D / A per pixel
 
     # from here on only the (tile, pixel, slot) entries that contribute, in (tile, pixel, slot) order so
     # that each pixel's Gaussians are contiguous and front to back
@@ -111,7 +124,15 @@ def _accumulate_tiles(out: GramStats, means2d: Tensor, conics: Tensor, opacities
     seg = torch.cumsum(first.long(), dim=0) - 1  # pixel of each entry
     after = (csum[last][seg] - csum).to(dtype)  # sum_{j > i} w_j f_j within the pixel
     tf_n = t_final[t_i, p_i]
-    d_alpha = tb_n[:, None] * f_n - (after + tf_n[:, None] * bg_f) / (1.0 - a_n)[:, None]  # [M, D]
+    bg_n = bg_f[None].expand(len(gi), -1)
+    if depth_normalized:  # the depth column's "background" is D_n, and the whole column is scaled by 1 / A
+        bg_n = torch.cat([bg_n[:, :-1], depth_n[t_i, p_i][:, None]], dim=1)
+    d_alpha = tb_n[:, None] * f_n - (after + tf_n[:, None] * bg_n) / (1.0 - a_n)[:, None]  # [M, D]
+    w_depth = w_n
+    if depth_normalized:
+        ia_n = inv_cov[t_i, p_i]
+        d_alpha = torch.cat([d_alpha[:, :-1], d_alpha[:, -1:] * ia_n[:, None]], dim=1)
+        w_depth = w_n * ia_n
 
     q_n = q[t_i, k_i]  # [M, 3]
     dx_n, dy_n = dx[t_i, k_i, p_i], dy[t_i, k_i, p_i]
@@ -124,7 +145,7 @@ def _accumulate_tiles(out: GramStats, means2d: Tensor, conics: Tensor, opacities
     dc = d_alpha[:, :-1]  # [M, C]
     u = (dc * dc).sum(-1) if variant == "per_channel" else dc.sum(-1) ** 2
     v = torch.sqrt(u)[:, None] * qv  # u >= 0: sum_p u q q^T = sum_p v v^T
-    gd = torch.cat((d_alpha[:, -1:] * qv, w_n[:, None]), dim=-1)  # [M, 7]
+    gd = torch.cat((d_alpha[:, -1:] * qv, w_depth[:, None]), dim=-1)  # [M, 7]
     out.rgb.index_add_(0, gi, v[:, :, None] * v[:, None, :])
     out.depth.index_add_(0, gi, gd[:, :, None] * gd[:, None, :])
     out.w2.index_add_(0, gi, w_n * w_n)

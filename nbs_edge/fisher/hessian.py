@@ -3,6 +3,9 @@
     H_rgb[i, theta]   = sum_p sum_k (dC_pk / dtheta)^2     (per_channel; channel_sum squares sum_k first)
     H_depth[i, theta] = sum_p (dD_p / dtheta)^2
 
+The depth D_p is ``depth_target``: ``normalized`` (default) the alpha-normalised depth D / alpha that the trainer
+supervises (``RenderOutput.depth_normalized``), ``expected`` the unnormalised sum_i w_i z_i (``depth``).
+
 Methods (``compute_hessian(method=...)``), all returning ``ViewHessian``:
 
 - ``bruteforce``: the full Jacobian through the reference rasterizer (torch.func), tiny scenes only;
@@ -25,7 +28,7 @@ import torch
 from torch import Tensor
 
 from nbs_edge.errors import DataError, NbsEdgeError
-from nbs_edge.fisher.gram import VARIANTS, gram_torch
+from nbs_edge.fisher.gram import DEPTH_TARGETS, VARIANTS, gram_torch
 from nbs_edge.fisher.jacobian import analytic_projection_jacobian, projection_jacobian_cm
 from nbs_edge.fisher.params import GEOMETRY_WIDTH, GaussianParams, layout
 from nbs_edge.splat.prepare import prepare
@@ -62,19 +65,22 @@ class ViewHessian:
 
 def compute_hessian(params: GaussianParams, camera: RasterCamera, method: str = "exact",
                     variant: str = "per_channel", background: Tensor | None = None, probes: int = 8,
-                    backend: str = "auto", generator: torch.Generator | None = None) -> ViewHessian:
+                    backend: str = "auto", generator: torch.Generator | None = None,
+                    depth_target: str = "normalized") -> ViewHessian:
     """Dispatch to one method (see module docstring). ``backend`` is used by ``hutchinson`` only."""
     if variant not in VARIANTS:
         raise DataError(f"compute_hessian: variant must be one of {VARIANTS}, got {variant!r}")
+    if depth_target not in DEPTH_TARGETS:
+        raise DataError(f"compute_hessian: depth_target must be one of {DEPTH_TARGETS}, got {depth_target!r}")
     if method == "exact":
-        return exact_hessian(params, camera, variant, background)
+        return exact_hessian(params, camera, variant, background, depth_target=depth_target)
     if method == "gram":
         return exact_hessian(params, camera, variant, background, gram_fn=kernel_gram_fn(), name="gram",
-                             prepare_backend="kernel")
+                             prepare_backend="kernel", depth_target=depth_target)
     if method == "hutchinson":
-        return hutchinson_hessian(params, camera, probes, variant, background, backend, generator)
+        return hutchinson_hessian(params, camera, probes, variant, background, backend, generator, depth_target)
     if method == "bruteforce":
-        return bruteforce_hessian(params, camera, variant, background)
+        return bruteforce_hessian(params, camera, variant, background, depth_target)
     raise DataError(f"compute_hessian: method must be one of {METHODS}, got {method!r}")
 
 
@@ -166,7 +172,7 @@ def _diag_jtgj(G: Tensor, J: Tensor) -> Tensor:
 
 def exact_hessian(params: GaussianParams, camera: RasterCamera, variant: str = "per_channel",
                   background: Tensor | None = None, gram_fn: GramFn = gram_torch, name: str = "exact",
-                  prepare_backend: str = "torch") -> ViewHessian:
+                  prepare_backend: str = "torch", depth_target: str = "normalized") -> ViewHessian:
     """Exact diagonals from s-space Grams and the projection Jacobian: H = diag(J^T G J).
 
     ``prepare_backend``: ``splat.prepare``'s backend for projection and binning (``kernel`` with the kernel's
@@ -183,7 +189,7 @@ def exact_hessian(params: GaussianParams, camera: RasterCamera, variant: str = "
         J = projection_jacobian_cm(params.means, params.quats, params.scales, camera.viewmat, camera.K,
                                    camera.width, camera.height, camera.near, camera.far)
         stats = gram_fn(proj.means2d.detach(), proj.conics.detach(), params.opacities, params.colors,
-                        proj.depths.detach(), bins, background, variant)
+                        proj.depths.detach(), bins, background, variant, depth_target)
     J = J.to(stats.rgb.dtype)
     H_rgb = zeros.to(stats.rgb.dtype).clone()
     H_depth = H_rgb.clone()
@@ -211,7 +217,7 @@ def _flat_grads(grads: tuple[Tensor | None, ...], leaves: list[Tensor]) -> Tenso
 
 def hutchinson_hessian(params: GaussianParams, camera: RasterCamera, probes: int = 8,
                        variant: str = "per_channel", background: Tensor | None = None, backend: str = "auto",
-                       generator: torch.Generator | None = None) -> ViewHessian:
+                       generator: torch.Generator | None = None, depth_target: str = "normalized") -> ViewHessian:
     """Unbiased estimate mean_s (J^T eps_s)^2 with S Rademacher probes per output (colour and depth).
 
     per_channel draws an independent sign per colour scalar; channel_sum one sign per pixel shared by
@@ -246,7 +252,8 @@ def hutchinson_hessian(params: GaussianParams, camera: RasterCamera, probes: int
         g = torch.autograd.grad((out.color * eps_c).sum(), leaves, retain_graph=True, allow_unused=True)
         acc_rgb += _flat_grads(g, leaves) ** 2
         last = s == probes - 1
-        g = torch.autograd.grad((out.depth * signs(H, W)).sum(), leaves, retain_graph=not last, allow_unused=True)
+        depth = out.depth_normalized if depth_target == "normalized" else out.depth
+        g = torch.autograd.grad((depth * signs(H, W)).sum(), leaves, retain_graph=not last, allow_unused=True)
         acc_depth += _flat_grads(g, leaves) ** 2
     return ViewHessian(acc_rgb / probes, acc_depth / probes, f"hutchinson-{probes}", estimate=True, probes=probes)
 
@@ -254,16 +261,18 @@ def hutchinson_hessian(params: GaussianParams, camera: RasterCamera, probes: int
 # --------------------------------------------------------------------------- brute force (oracle)
 
 
-def jacobians(params: GaussianParams, camera: RasterCamera, background: Tensor | None = None
-              ) -> tuple[Tensor, Tensor]:
-    """Full Jacobians through the reference rasterizer: (J_rgb [H*W, C, N, P], J_depth [H*W, N, P])."""
+def jacobians(params: GaussianParams, camera: RasterCamera, background: Tensor | None = None,
+              depth_target: str = "normalized") -> tuple[Tensor, Tensor]:
+    """Full Jacobians through the reference rasterizer: (J_rgb [H*W, C, N, P], J_depth [H*W, N, P]) of the
+    colour and of the depth ``depth_target`` (``depth_normalized`` or ``depth`` of the render)."""
     from nbs_edge.splat.rasterize import rasterize
 
     N, C = params.num_gaussians, params.channels
 
     def render(means, scales, quats, opac, colors):
         out = rasterize(means, quats, scales, opac, colors, camera, background=background, backend="reference")
-        return out.color.reshape(-1, C), out.depth.reshape(-1)
+        depth = out.depth_normalized if depth_target == "normalized" else out.depth
+        return out.color.reshape(-1, C), depth.reshape(-1)
 
     args = tuple(t.clone() for t in (params.means, params.scales, params.quats, params.opacities, params.colors))
     # autograd.functional (one vjp per output), not torch.func: rasterize calls retain_grad
@@ -274,9 +283,9 @@ def jacobians(params: GaussianParams, camera: RasterCamera, background: Tensor |
 
 
 def bruteforce_hessian(params: GaussianParams, camera: RasterCamera, variant: str = "per_channel",
-                       background: Tensor | None = None) -> ViewHessian:
+                       background: Tensor | None = None, depth_target: str = "normalized") -> ViewHessian:
     """diag(J^T J) from the full Jacobian (tiny scenes: memory ~ H*W*(C+1)*N*P)."""
-    return hessian_from_jacobians(*jacobians(params, camera, background), variant)
+    return hessian_from_jacobians(*jacobians(params, camera, background, depth_target), variant)
 
 
 def hessian_from_jacobians(J_rgb: Tensor, J_depth: Tensor, variant: str = "per_channel") -> ViewHessian:

@@ -127,8 +127,9 @@ class FisherStrategy:
 
     def __init__(self, weights: ScoreWeights, lam: float = 1e-6, reduction: str = "per_parameter",
                  variant: str = "per_channel", method: str = "auto", probes: int = 8, name: str = "fisher",
-                 seed: int | None = None):
+                 seed: int | None = None, depth_target: str = "normalized"):
         self.weights, self.lam, self.reduction, self.variant = weights, lam, reduction, variant
+        self.depth_target = depth_target
         self.method, self.probes, self.name = method, probes, name
         self.generator = torch.Generator().manual_seed(seed if seed is not None else 0)
 
@@ -142,7 +143,7 @@ class FisherStrategy:
     def hessian(self, params: GaussianParams, camera: RasterCamera, background: Tensor | None = None
                 ) -> ViewHessian:
         return compute_hessian(params, camera, self.resolve_method(params), self.variant, background,
-                               probes=self.probes, generator=self.generator)
+                               probes=self.probes, generator=self.generator, depth_target=self.depth_target)
 
     def select(self, candidates: Sequence[RasterCamera], context: SelectionContext,
                budget_s: float | None = None, k: int = 1) -> Selection:
@@ -199,4 +200,4 @@ def make_strategy(cfg: FisherConfig, seed: int | None = None) -> RandomStrategy 
     if cfg.strategy not in STRATEGIES:
         raise DataError(f"fisher: strategy must be one of {STRATEGIES}, got {cfg.strategy!r}")
     return FisherStrategy(ScoreWeights.from_config(cfg), cfg.lambda_, cfg.reduction, cfg.variant, cfg.method,
-                          cfg.hutchinson_probes, name=cfg.strategy, seed=seed)
+                          cfg.hutchinson_probes, name=cfg.strategy, seed=seed, depth_target=cfg.depth_target)

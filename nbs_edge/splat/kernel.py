@@ -33,10 +33,10 @@ from nbs_edge.splat.types import GramStats
 
 _log = logging.getLogger(__name__)
 ROW_FIXED = 6  # == KernelConstants.row_fixed (checked at load): mean2d (2), conic (3), opacity (1), features
-GRAM_ROW = 21 + 28  # == KernelConstants.gram_row (checked at load): upper triangles of a 6x6 and a 7x7
+GRAM_ROW = 21 + 28 + 1  # == KernelConstants.gram_row (checked at load): triangles of a 6x6 and a 7x7, sum w^2
 
 LIB_STEM = "_raster_kernel"
-ABI_VERSION = 4  # nbs_raster_abi_version of the raster.c this module is written for
+ABI_VERSION = 5  # nbs_raster_abi_version of the raster.c this module is written for
 _lib: ctypes.CDLL | None = None
 _error: str | None = None
 _loaded = False
@@ -45,7 +45,7 @@ _i, _p, _f = ctypes.c_int, ctypes.c_void_p, ctypes.c_float
 _COMMON = [_i, _i, _i, _i, _p, _p, _p, _p, _p, _p, _i]  # W, H, tiles x, y, bins (2), Gaussians (4), D
 _FORWARD_ARGS = [_i] + _COMMON + [_p, _p, _p, _i]  # N first
 _BACKWARD_ARGS = [_i] + _COMMON + [_p, _p, _p, _p, _p, _i]
-_GRAM_ARGS = [_i] + _COMMON + [_p, _i, _p, _i]
+_GRAM_ARGS = [_i] + _COMMON + [_p, _i, _i, _p, _i]
 _VIEW = [_p, _p, _i, _i, _f, _f, _f]  # viewmat [16], intrinsics (fx, fy, cx, cy), W, H, near, far, eps2d
 # name: (argument types, result type); csrc/*.c
 SIGNATURES: dict[str, tuple[list, type | None]] = {
@@ -70,6 +70,7 @@ SIGNATURES: dict[str, tuple[list, type | None]] = {
 }
 SIMD_LEVELS = ("portable", "AVX2", "AVX-512 (x86-64-v4)")
 GRAM_VARIANTS = ("per_channel", "channel_sum")
+DEPTH_TARGETS = ("normalized", "expected")  # the depth output of the Gram mode: D / alpha, or D
 
 
 @dataclass(frozen=True)
@@ -291,13 +292,15 @@ def _symmetric_index(n: int) -> Tensor:
     return torch.maximum(tri, tri.T).reshape(-1)
 
 
-_SYM6, _SYM7 = _symmetric_index(6), 21 + _symmetric_index(7)  # columns of a Gram row
+_SYM6, _SYM7 = _symmetric_index(6), 21 + _symmetric_index(7)  # columns of a Gram row (row[49]: sum w^2)
 
 
 def _check_gram_inputs(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tensor, depths: Tensor,
-                       background: Tensor | None, variant: str) -> None:
+                       background: Tensor | None, variant: str, depth_target: str) -> None:
     if variant not in GRAM_VARIANTS:
         raise DataError(f"gram: variant must be one of {GRAM_VARIANTS}, got {variant!r}")
+    if depth_target not in DEPTH_TARGETS:
+        raise DataError(f"gram: depth_target must be one of {DEPTH_TARGETS}, got {depth_target!r}")
     if colors.dim() != 2 or colors.shape[1] < 1:
         raise DataError(f"gram_kernel: colors must be [N, C>=1], got {tuple(colors.shape)}")
     N, C = colors.shape
@@ -315,11 +318,13 @@ def _check_gram_inputs(means2d: Tensor, conics: Tensor, opacities: Tensor, color
 
 
 def gram_kernel(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tensor, depths: Tensor,
-                bins: TileBins, background: Tensor | None = None, variant: str = "per_channel") -> GramStats:
+                bins: TileBins, background: Tensor | None = None, variant: str = "per_channel",
+                depth_target: str = "normalized") -> GramStats:
     """Same contract as ``nbs_edge.fisher.gram.gram_torch`` (float32 maths, no autograd):
     means2d [N,2], conics [N,3], opacities [N], colors [N,C], depths [N] -> GramStats(rgb [N,6,6],
-    depth [N,7,7], w2 [N]) in the dtype of ``colors``."""
-    _check_gram_inputs(means2d, conics, opacities, colors, depths, background, variant)
+    depth [N,7,7], w2 [N]) in the dtype of ``colors``; the depth Gram is of D / alpha (``normalized``, what the
+    trainer supervises) or of the expected depth D (``expected``)."""
+    _check_gram_inputs(means2d, conics, opacities, colors, depths, background, variant, depth_target)
     lib = _load()
     if lib is None:
         raise RuntimeError(f"compiled raster kernel unavailable: {_error}")
@@ -333,7 +338,7 @@ def gram_kernel(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tens
                   opacities.detach().float().contiguous(), features)
         rows = torch.empty(bins.num_intersections, GRAM_ROW, dtype=torch.float32)
         rc = lib.nbs_raster_gram(N, *_common_args(bins, inputs, C + 1), _ptr(bg), int(variant == "channel_sum"),
-                                 _ptr(rows), kernel_threads())
+                                 int(depth_target == "normalized"), _ptr(rows), kernel_threads())
         if rc != 0:
             raise MemoryError(f"raster kernel Gram mode failed (code {rc})")
         # a Gaussian has rows in a few tiles only: float32 sums lose nothing measurable (tests: 1e-5)

@@ -167,3 +167,20 @@ def test_float32_exact_agrees_with_float64_on_a_larger_scene():
         big = b > 1e-3 * b.max()
         assert float(((a - b).abs()[big] / b[big]).median()) < 1e-4
         assert _rel(a, b) < 1e-2
+
+
+@pytest.mark.parametrize("method", ["exact", "gram"])
+def test_depth_hessian_of_the_normalised_and_the_expected_depth(method):
+    """depth_target: D / alpha (what the trainer supervises, the default) and the expected depth D, each against
+    brute-force autograd through the reference rasterizer's depth_normalized / depth; the two differ."""
+    if method == "gram" and not gram_available():
+        pytest.skip("kernel not built")
+    params, cam = make_params(40, seed=5, spread=0.25), camera_looking_at((0.6, -0.2, 0.3))
+    tol = 1e-5
+    depth = {}
+    for target in ("normalized", "expected"):
+        brute = bruteforce_hessian(params, cam, "per_channel", BG, depth_target=target)
+        got = compute_hessian(params, cam, method, "per_channel", BG, depth_target=target)
+        _assert_groups_match(got, brute, tol)
+        depth[target] = brute.depth
+    assert _rel(depth["normalized"], depth["expected"]) > 0.1

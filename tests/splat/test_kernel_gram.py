@@ -41,17 +41,28 @@ def gram_args(params, camera, dtype=torch.float64):
     return (proj.means2d.detach(), proj.conics.detach(), opac, colors, proj.depths.detach(), bins), proj
 
 
-def assert_grams_match(args, background, rel_err):
+def _double(args):
+    return tuple(a.double() if torch.is_tensor(a) else a for a in args)
+
+
+def assert_grams_match(args, background, rel_err, depth_targets=("normalized", "expected")):
+    """The kernel (float32 maths) against gram_torch in float64 (the oracle, whatever the inputs' dtype)."""
+    bg64 = None if background is None else background.double()
     for variant in VARIANTS:
-        got = kernel.gram_kernel(*args, background=background, variant=variant)
-        ref = gram_torch(*args, background=background, variant=variant)
-        for name in ("rgb", "depth", "w2"):
-            a, b = getattr(got, name), getattr(ref, name)
-            assert a.shape == b.shape and a.dtype == b.dtype, name
-            assert b.abs().max() > 0, f"degenerate test: oracle {name} is all zero"
-            assert rel_err(a, b) <= TOL, (variant, name, rel_err(a, b))
-        torch.testing.assert_close(got.rgb, got.rgb.transpose(1, 2), rtol=0, atol=0)
-        torch.testing.assert_close(got.depth, got.depth.transpose(1, 2), rtol=0, atol=0)
+        for depth_target in depth_targets:
+            got = kernel.gram_kernel(*args, background=background, variant=variant, depth_target=depth_target)
+            ref = gram_torch(*_double(args), background=bg64, variant=variant, depth_target=depth_target)
+            _compare(got, ref, args[3].dtype, rel_err, (variant, depth_target))
+
+
+def _compare(got, ref, dtype, rel_err, label):
+    for name in ("rgb", "depth", "w2"):
+        a, b = getattr(got, name), getattr(ref, name)
+        assert a.shape == b.shape and a.dtype == dtype, name
+        assert b.abs().max() > 0, f"degenerate test: oracle {name} is all zero"
+        assert rel_err(a, b) <= TOL, (label, name, rel_err(a, b))
+    torch.testing.assert_close(got.rgb, got.rgb.transpose(1, 2), rtol=0, atol=0)
+    torch.testing.assert_close(got.depth, got.depth.transpose(1, 2), rtol=0, atol=0)
 
 
 @pytest.mark.parametrize("channels", [3, 4])

@@ -10,7 +10,12 @@
  * dD/dalpha = T_i z - after_z / (1 - alpha), summed over the tile's pixels:
  *   row[0 .. 20]  upper triangle (row-major) of sum_p u q q^T,   u = sum_k (dC_k/dalpha)^2 (per channel)
  *                                                                  or (sum_k dC_k/dalpha)^2 (channel sum)
- *   row[21 .. 48] upper triangle of sum_p g g^T,  g = (dD/dalpha q, w)   (row[48] = sum_p w^2)
+ *   row[21 .. 48] upper triangle of sum_p g g^T,  g = (dD/dalpha q, dD/dz) = (dD/dalpha q, w)
+ *   row[49]       sum_p w^2 (the colour coefficients' Hessian)
+ * With depth_normalized the depth output is the alpha-normalised D / A (A = 1 - T_final, what the trainer
+ * supervises; 0 where A <= 1e-6): dD_n/dalpha = (T_i z - (after_z + T_final D_n) / (1 - alpha)) / A
+ * = (T_i (z - D_n) - sum_{j behind} w_j (z_j - D_n) / (1 - alpha)) / A (the form computed: no cancellation)
+ * and dD_n/dz = w / A, with D_n and A = sum_i w_i per pixel from the front-to-back sweep.
  * Per tile, a front-to-back sweep (the forward's arithmetic, so the same pairs, T and T_final) records
  * the contributing (pixel, Gaussian) pairs packed per Gaussian with T_i, alpha and dalpha/d(sigma, o);
  * a back-to-front walk over the records then builds the "behind" sums and reduces each Gaussian's
@@ -29,7 +34,8 @@ typedef struct {
     float q[GRAM_Q][TPIX]; /* dalpha/ds */
     float u[TPIX];         /* colour weight of q q^T */
     float d2[TPIX];        /* (dD/dalpha)^2 */
-    float dw[TPIX];        /* dD/dalpha * w */
+    float dw[TPIX];        /* dD/dalpha * dD/dz */
+    float wd[TPIX];        /* dD/dz: w, or w / A (normalised depth) */
 } GramTerms;
 
 typedef struct {
@@ -41,8 +47,13 @@ typedef struct {
 
 typedef struct {
     float px[TPIX], py[TPIX], tf[TPIX];
+    float dsum[TPIX], asum[TPIX]; /* sum_i w_i z_i and sum_i w_i = 1 - T_final (front-to-back sweep; the sum
+                                   * keeps small coverages accurate, where 1 - T_final cancels) */
+    float dn[TPIX], ia[TPIX]; /* normalised depth D / A and 1 / A per pixel (0 where A <= 1e-6) */
     float *after; /* [D][TPIX] sum_{j behind} w_j f_j */
 } GramState;
+
+#define DEPTH_ALPHA_EPS 1e-6f /* rasterize.ALPHA_EPS */
 
 static int pairs_reserve(PairList *pl, int pairs, int slots) {
     if (pairs > pl->cap) {
@@ -90,12 +101,16 @@ GRAM_INLINE int gram_forward_tile(const Scene *s, const Reach *reach, int t, Gra
     if (pairs_reserve(pl, TPIX, count + 1)) return 1;
     tile_pixels(s, t, px, py, inside);
     int32_t n_active = 0;
+    float *restrict dsum = st->dsum;
     for (int p = 0; p < TPIX; ++p) {
         T[p] = 1.0f;
+        dsum[p] = 0.0f;
+        st->asum[p] = 0.0f;
         active[p] = inside[p];
         n_active += active[p];
     }
     live_rows(active, live);
+    const int C = s->D - 1;
     int n = 0, k = 0;
     for (; k < count && n_active > 0; ++k) {
         pl->start[k] = n;
@@ -104,6 +119,7 @@ GRAM_INLINE int gram_forward_tile(const Scene *s, const Reach *reach, int t, Gra
         Span sp;
         if (!splat_span(&g, &reach[gi], x0, y0, live, &sp)) continue;
         if (n + TPIX > pl->cap && pairs_reserve(pl, n + TPIX, count + 1)) return 1;
+        const float z = g.f[C];
         int32_t n_stopped = 0, any = 0;
         for (int i = 0; i < sp.n; ++i) {
 #pragma omp simd reduction(+ : n_stopped) reduction(| : any)
@@ -123,6 +139,8 @@ GRAM_INLINE int gram_forward_tile(const Scene *s, const Reach *reach, int t, Gra
                 dsg[p] = -m_free * raw;
                 efs[p] = m_free * e;
                 cm[p] = contrib;
+                dsum[p] += contrib ? alpha * T[p] * z : 0.0f;
+                st->asum[p] += contrib ? alpha * T[p] : 0.0f;
                 T[p] = contrib ? next_T : T[p];
                 active[p] = active[p] & !stop;
                 n_stopped += stop;
@@ -148,13 +166,19 @@ GRAM_INLINE int gram_forward_tile(const Scene *s, const Reach *reach, int t, Gra
         }
     }
     for (; k <= count; ++k) pl->start[k] = n;
+    for (int p = 0; p < TPIX; ++p) {
+        const float A = st->asum[p];
+        const int ok = A > DEPTH_ALPHA_EPS;
+        st->ia[p] = ok ? 1.0f / A : 0.0f;
+        st->dn[p] = ok ? dsum[p] / A : 0.0f;
+    }
     return 0;
 }
 
 /* On Gaussian g's n packed pairs (from j0): q, dC/dalpha per channel -> u, dD/dalpha -> d2, dw;
  * adds w f to the "behind" sums. */
 GRAM_INLINE void gram_output_terms(const Scene *s, GramState *st, GramTerms *gt, const PairList *pl, int j0, int n,
-                                     const Splat *g, const float *bg, int channel_sum) {
+                                     const Splat *g, const float *bg, int channel_sum, int depth_normalized) {
     const int C = s->D - 1;
     const float mx = g->mx, my = g->my, ca = g->a, cb = g->b, cc = g->c;
     const int32_t *restrict idx = pl->pix + j0;
@@ -163,7 +187,7 @@ GRAM_INLINE void gram_output_terms(const Scene *s, GramState *st, GramTerms *gt,
     float *restrict pw = gt->pw, *restrict pt = gt->pt, *restrict pra = gt->pra, *restrict ptf = gt->ptf;
     float *restrict q0 = gt->q[0], *restrict q1 = gt->q[1], *restrict q2 = gt->q[2];
     float *restrict q3 = gt->q[3], *restrict q4 = gt->q[4], *restrict q5 = gt->q[5];
-    float *restrict u = gt->u, *restrict d2 = gt->d2, *restrict dw = gt->dw;
+    float *restrict u = gt->u, *restrict d2 = gt->d2, *restrict dw = gt->dw, *restrict wd = gt->wd;
 #pragma omp simd
     for (int j = 0; j < n; ++j) {
         const int p = idx[j];
@@ -196,17 +220,31 @@ GRAM_INLINE void gram_output_terms(const Scene *s, GramState *st, GramTerms *gt,
         for (int j = 0; j < n; ++j) u[j] *= u[j];
     const float z = g->f[C];
     float *restrict az = st->after + (size_t)C * TPIX;
+    if (depth_normalized) {
 #pragma omp simd
-    for (int j = 0; j < n; ++j) {
-        const int p = idx[j];
-        float dd = z * pt[j] - az[p] * pra[j];
-        az[p] += pw[j] * z;
-        d2[j] = dd * dd;
-        dw[j] = dd * pw[j];
+        for (int j = 0; j < n; ++j) {
+            const int p = idx[j];
+            const float ia = st->ia[p], zc = z - st->dn[p]; /* depths relative to D_n: no cancellation */
+            float dd = (zc * pt[j] - az[p] * pra[j]) * ia;      /* az: sum_{j behind} w_j (z_j - D_n) */
+            az[p] += pw[j] * zc;
+            wd[j] = pw[j] * ia;
+            d2[j] = dd * dd;
+            dw[j] = dd * wd[j];
+        }
+    } else {
+#pragma omp simd
+        for (int j = 0; j < n; ++j) {
+            const int p = idx[j];
+            float dd = z * pt[j] - az[p] * pra[j];
+            az[p] += pw[j] * z;
+            wd[j] = pw[j];
+            d2[j] = dd * dd;
+            dw[j] = dd * pw[j];
+        }
     }
     for (int j = n; j < ((n + GRAM_LANES - 1) & ~(GRAM_LANES - 1)); ++j) { /* zero padding for the reduction */
         for (int c = 0; c < GRAM_Q; ++c) gt->q[c][j] = 0.0f;
-        u[j] = d2[j] = dw[j] = pw[j] = 0.0f;
+        u[j] = d2[j] = dw[j] = pw[j] = wd[j] = 0.0f;
     }
 }
 
@@ -238,18 +276,22 @@ GRAM_INLINE void gram_reduce_block(const GramTerms *gt, int n8, int a, float *ro
     }
 }
 
-/* Last column of the depth Gram: sum dw q_a (entries (a, 6)) and sum w^2 (entry (6, 6)). */
+/* Last column of the depth Gram: sum dw q_a (entries (a, 6)), sum wd^2 (entry (6, 6)); and sum w^2 (row[49]). */
 GRAM_INLINE void gram_reduce_cross(const GramTerms *gt, int n8, float *row) {
-    const float *restrict dw = gt->dw, *restrict w = gt->pw;
-    float sx[GRAM_Q][GRAM_LANES] = {{0.f}}, sw[GRAM_LANES] = {0.f};
+    const float *restrict dw = gt->dw, *restrict w = gt->pw, *restrict wd = gt->wd;
+    float sx[GRAM_Q][GRAM_LANES] = {{0.f}}, sw[GRAM_LANES] = {0.f}, sd[GRAM_LANES] = {0.f};
     for (int j = 0; j < n8; j += GRAM_LANES) {
         for (int a = 0; a < GRAM_Q; ++a) {
             const float *restrict qa = gt->q[a] + j;
             for (int l = 0; l < GRAM_LANES; ++l) sx[a][l] += dw[j + l] * qa[l];
         }
-        for (int l = 0; l < GRAM_LANES; ++l) sw[l] += w[j + l] * w[j + l];
+        for (int l = 0; l < GRAM_LANES; ++l) {
+            sw[l] += w[j + l] * w[j + l];
+            sd[l] += wd[j + l] * wd[j + l];
+        }
     }
     for (int a = 0; a < GRAM_Q; ++a) row[21 + a * (GRAM_Q + 1) - a * (a - 1) / 2 + GRAM_Q - a] = lane_sum(sx[a]);
+    row[48] = lane_sum(sd);
     row[GRAM_ROW - 1] = lane_sum(sw);
 }
 
@@ -266,8 +308,7 @@ GRAM_INLINE void gram_reduce_row(const GramTerms *gt, int n8, float *row) {
 
 HOT_CLONES
 static int gram_tile(const Scene *s, const Reach *reach, int t, GramState *st, GramTerms *gt, PairList *pl,
-                     const float *bg,
-                     int channel_sum, float *g_rows) {
+                     const float *bg, int channel_sum, int depth_normalized, float *g_rows) {
     const int count = s->tile_offsets[t + 1] - s->tile_offsets[t];
     if (count == 0) return 0;
     if (gram_forward_tile(s, reach, t, st, gt, pl)) return 1;
@@ -281,17 +322,19 @@ static int gram_tile(const Scene *s, const Reach *reach, int t, GramState *st, G
             continue;
         }
         const Splat g = load_splat(s, s->isect_gauss[s->tile_offsets[t] + k]);
-        gram_output_terms(s, st, gt, pl, j0, n, &g, bg, channel_sum);
+        gram_output_terms(s, st, gt, pl, j0, n, &g, bg, channel_sum, depth_normalized);
         gram_reduce_row(gt, (n + GRAM_LANES - 1) & ~(GRAM_LANES - 1), row);
     }
     return 0;
 }
 
-/* features [N, D]: C = D - 1 colour channels then camera depth; bg [C]; channel_sum 0 (per_channel) or 1.
- * Writes g_rows [M, GRAM_ROW]. Returns 0, 1 when out of memory, 2 when D < 2 (no colour channel). */
+/* features [N, D]: C = D - 1 colour channels then camera depth; bg [C]; channel_sum 0 (per_channel) or 1;
+ * depth_normalized 0 (expected depth D) or 1 (D / A). Writes g_rows [M, GRAM_ROW]. Returns 0, 1 when out of
+ * memory, 2 when D < 2 (no colour channel). */
 int nbs_raster_gram(int N, int width, int height, int tiles_x, int tiles_y, const int32_t *tile_offsets,
                     const int32_t *isect_gauss, const float *means2d, const float *conics, const float *opacities,
-                    const float *features, int D, const float *bg, int channel_sum, float *g_rows, int num_threads) {
+                    const float *features, int D, const float *bg, int channel_sum, int depth_normalized,
+                    float *g_rows, int num_threads) {
     const Scene s = {width, height, tiles_x, tiles_y, D, tile_offsets, isect_gauss,
                      means2d, conics, opacities, features};
     const int n_tiles = tiles_x * tiles_y;
@@ -312,7 +355,7 @@ int nbs_raster_gram(int N, int width, int height, int tiles_x, int tiles_y, cons
             st->after = after;
 #pragma omp for schedule(dynamic, 1)
             for (int t = 0; t < n_tiles; ++t) {
-                if (gram_tile(&s, reach, t, st, gt, &pl, bg, channel_sum, g_rows)) {
+                if (gram_tile(&s, reach, t, st, gt, &pl, bg, channel_sum, depth_normalized, g_rows)) {
 #pragma omp atomic write
                     failed = 1;
                 }

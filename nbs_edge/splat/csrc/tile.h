@@ -12,7 +12,7 @@
 #include "nbs_common.h"
 
 #define ROW_FIXED 6
-#define GRAM_ROW 49 /* 21 + 28, layout at nbs_raster_gram (gram.c) */
+#define GRAM_ROW 50 /* 21 + 28 + 1, layout at nbs_raster_gram (gram.c) */
 
 /* exp(x), Cephes-style polynomial, ~1 ulp, vectorisable (no libm call).  Inputs are clamped to
  * [-40, 40]: exp(-40) ~ 4e-18 is far below the 1/255 alpha cut-off, and staying clear of denormals
