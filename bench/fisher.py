@@ -3,14 +3,17 @@
     python -m bench.fisher [--quick] [--threads 2]
 
 Methods, measured in the same run on bench.raster's scenes (float32):
-  gram           the compiled kernel's Gram mode (recorded as absent until the kernel has one)
+  gram           everything in the compiled kernel: native projection and binning, the Gram mode,
+                 diag(J^T G J) with the projection Jacobian in C (fisher.hessian.gram_hessian)
   exact-torch    the same exact diagonal from nbs_edge.fisher.gram.gram_torch (pure torch)
   hutchinson-S   S Rademacher probes per output through rasterize(backend="auto") (the C kernel)
 Scoring: H_train of 8 views accumulated first (not timed), then FisherStrategy.select over 10
 candidate views (fisher-combined, exact method: gram if built, else exact-torch) is timed.
+The depth Hessian is of the alpha-normalised depth D / alpha (FisherConfig.depth_target default).
+Threads: the kernel's OpenMP team on all cores (--threads), torch on 1 (the runtime's setting).
 Writes bench/results/fisher.json:
   {"per_view": [{"method", "gaussians", "width", "height", "ms_per_view"}...], "score_10_candidates_s": median,
-   "score_method": ..., "absent": [...]}
+   "score_method": ..., "absent": [...], "commit": ..., "load_avg_1min": ...}
 """
 
 from __future__ import annotations
@@ -18,12 +21,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 
 import torch
 from rich.console import Console
 from rich.table import Table
 
-from bench.common import RESULTS_DIR, median, set_threads, time_runs
+from bench.common import RESULTS_DIR, git_commit, median, set_threads, time_runs
 from bench.raster import make_scene
 from nbs_edge.fisher.hessian import compute_hessian, gram_available
 from nbs_edge.fisher.params import GEOMETRY_WIDTH, GaussianParams
@@ -59,6 +63,10 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--threads", type=int, default=None)
     args = ap.parse_args(argv)
     threads = set_threads(args.threads)
+    torch.set_num_threads(1)  # the runtime's setting: torch 1 thread, the kernel on all cores
+    from nbs_edge.splat import kernel
+
+    kernel.set_kernel_threads(threads)
     console = Console()
     cases = QUICK_CASES if args.quick else CASES
     runs = 2 if args.quick else 3
@@ -106,7 +114,14 @@ def main(argv: list[str] | None = None) -> dict:
                                           warmup=0)]
     result = {"per_view": rows, "score_10_candidates_s": round(median(score_s), 3), "score_method": strategy.method,
               "score_gaussians": n, "score_width": w, "score_height": h, "threads": threads, "absent": absent,
-              "quick": args.quick}
+              "quick": args.quick, "depth_target": strategy.depth_target, "commit": git_commit(),
+              "load_avg_1min": round(os.getloadavg()[0], 2)}
+    g10 = next((r["ms_per_view"] for r in rows if r["method"] == "gram" and r["gaussians"] == 10_000), None)
+    if g10 is not None:
+        console.print(f"targets: <= 25 ms per candidate at 10k/128x128: {g10:.1f} ms "
+                      f"({'met' if g10 <= 25 else 'NOT met'}); 10 candidates with 8 training views <= 0.3 s: "
+                      f"{result['score_10_candidates_s']:.2f} s "
+                      f"({'met' if result['score_10_candidates_s'] <= 0.3 else 'NOT met'})")
     console.print(f"score 10 candidates ({strategy.method}, {n} Gaussians, {w}x{h}, H_train of 8 views): "
                   f"{result['score_10_candidates_s']:.2f} s")
     if absent:

@@ -13,8 +13,9 @@ Methods (``compute_hessian(method=...)``), all returning ``ViewHessian``:
 - ``exact``: ``gram.gram_torch`` (closed-form per-pixel derivatives in the reference tiling) followed by
   the per-Gaussian projection Jacobian ds/dtheta in closed form (``fisher.jacobian``; the batched
   autograd ``projection_jacobian`` is kept as its test reference): H = diag(J^T G J). Exact, pure torch.
-- ``gram``: the same with the compiled kernel's Gram mode (``nbs_edge.splat.kernel.gram_kernel``, same
-  signature as ``gram_torch``); ``GramUnavailableError`` when the kernel is not built.
+- ``gram``: the same, all in the compiled kernel (``gram_hessian``: native projection and binning, the Gram
+  mode ``kernel.gram_rows``, diag(J^T G J) in C); ``GramUnavailableError`` when the kernel is not built.
+  ``kernel.gram_kernel`` (same signature as ``gram_torch``) also plugs into ``exact_hessian``.
 - ``hutchinson``: E[(J^T eps)^2] = diag(J^T J) over S Rademacher probes through any differentiable
   ``rasterize`` backend (gsplat on a GPU); ``estimate=True`` on the result.
 """
@@ -75,8 +76,8 @@ def compute_hessian(params: GaussianParams, camera: RasterCamera, method: str = 
     if method == "exact":
         return exact_hessian(params, camera, variant, background, depth_target=depth_target)
     if method == "gram":
-        return exact_hessian(params, camera, variant, background, gram_fn=kernel_gram_fn(), name="gram",
-                             prepare_backend="kernel", depth_target=depth_target)
+        kernel_gram_fn()  # GramUnavailableError when the kernel is not built
+        return gram_hessian(params, camera, variant, background, depth_target)
     if method == "hutchinson":
         return hutchinson_hessian(params, camera, probes, variant, background, backend, generator, depth_target)
     if method == "bruteforce":
@@ -199,6 +200,30 @@ def exact_hessian(params: GaussianParams, camera: RasterCamera, variant: str = "
     # rounding can leave -1e-20 where an exact zero belongs; a diagonal of J^T G J (G PSD) is >= 0
     return ViewHessian(H_rgb.clamp_min(0.0).to(params.means.dtype), H_depth.clamp_min(0.0).to(params.means.dtype),
                        name)
+
+
+def gram_hessian(params: GaussianParams, camera: RasterCamera, variant: str = "per_channel",
+                 background: Tensor | None = None, depth_target: str = "normalized") -> ViewHessian:
+    """``exact_hessian`` with everything in the compiled kernel: native projection and binning, the Gram mode,
+    then diag(J^T G J) with the projection Jacobian in C (float32 maths)."""
+    from nbs_edge.splat import kernel
+    from nbs_edge.splat.native import hessian_diag_native
+
+    N, C = params.num_gaussians, params.channels
+    dtype = params.means.dtype
+    if N == 0:
+        zeros = params.means.new_zeros(0, GEOMETRY_WIDTH + C)
+        return ViewHessian(zeros, zeros.clone(), "gram")
+    with torch.no_grad():
+        cam = _detached(camera)
+        prep = prepare(params.means, params.quats, params.scales, params.opacities, cam, "kernel")
+        proj = prep.proj
+        rows = kernel.gram_rows(proj.means2d, proj.conics, params.opacities, params.colors, proj.depths, prep.bins,
+                                background, variant, depth_target)
+        geo_rgb, geo_depth = hessian_diag_native(params.means, params.quats, params.scales, proj, cam, rows)
+        H_rgb = torch.cat([geo_rgb, rows[:, kernel.GRAM_ROW - 1:].expand(N, C)], dim=1)
+        H_depth = torch.cat([geo_depth, geo_depth.new_zeros(N, C)], dim=1)
+    return ViewHessian(H_rgb.to(dtype), H_depth.to(dtype), "gram")
 
 
 # --------------------------------------------------------------------------- Hutchinson

@@ -65,6 +65,7 @@ SIGNATURES: dict[str, tuple[list, type | None]] = {
                           _i], _i),
     "nbs_raster_block_pairs": ([_i, _i, _i, _i, _i, _p, _p, _p, _p, _p, _i], ctypes.c_int64),
     "nbs_raster_fma_ceiling": ([_i, _i], ctypes.c_int64),
+    "nbs_hessian_diag": ([_i, _p, _p, _p, _p, *_VIEW, _p, _i, _p, _p, _i], None),
     "nbs_raster_openmp_threads": ([], _i),
     "nbs_raster_simd_level": ([], _i),
 }
@@ -91,7 +92,11 @@ _INT_CONSTANTS = ("tile", "row_fixed", "gram_row")
 
 
 def library_path() -> Path | None:
-    """The built shared library next to this file (any ABI suffix), or None."""
+    """The built shared library next to this file (any ABI suffix), or None; NBS_RASTER_LIBRARY names another
+    build of the same sources instead (``make asan``: the AddressSanitizer build)."""
+    override = os.environ.get("NBS_RASTER_LIBRARY")
+    if override:
+        return Path(override) if Path(override).exists() else None
     here = Path(__file__).resolve().parent
     for suffix in importlib.machinery.EXTENSION_SUFFIXES:
         candidate = here / f"{LIB_STEM}{suffix}"
@@ -317,19 +322,14 @@ def _check_gram_inputs(means2d: Tensor, conics: Tensor, opacities: Tensor, color
                         f"{tuple(background.shape)}")
 
 
-def gram_kernel(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tensor, depths: Tensor,
-                bins: TileBins, background: Tensor | None = None, variant: str = "per_channel",
-                depth_target: str = "normalized") -> GramStats:
-    """Same contract as ``nbs_edge.fisher.gram.gram_torch`` (float32 maths, no autograd):
-    means2d [N,2], conics [N,3], opacities [N], colors [N,C], depths [N] -> GramStats(rgb [N,6,6],
-    depth [N,7,7], w2 [N]) in the dtype of ``colors``; the depth Gram is of D / alpha (``normalized``, what the
-    trainer supervises) or of the expected depth D (``expected``)."""
+def gram_rows(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tensor, depths: Tensor, bins: TileBins,
+              background: Tensor | None = None, variant: str = "per_channel",
+              depth_target: str = "normalized") -> Tensor:
+    """The Gram mode's per-Gaussian rows [N, GRAM_ROW] float32 (csrc/gram.c's layout: upper triangles of the 6x6
+    colour and 7x7 depth Grams, then sum w^2); arguments as ``gram_kernel``."""
     _check_gram_inputs(means2d, conics, opacities, colors, depths, background, variant, depth_target)
-    lib = _load()
-    if lib is None:
-        raise RuntimeError(f"compiled raster kernel unavailable: {_error}")
+    lib = library()
     N, C = colors.shape
-    dtype = colors.dtype
     with torch.no_grad():
         features = torch.cat([colors.detach().float(), depths.detach().float()[:, None]], dim=1).contiguous()
         bg = (torch.zeros(C) if background is None else background.detach().float()).contiguous()
@@ -342,10 +342,22 @@ def gram_kernel(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tens
         if rc != 0:
             raise MemoryError(f"raster kernel Gram mode failed (code {rc})")
         # a Gaussian has rows in a few tiles only: float32 sums lose nothing measurable (tests: 1e-5)
-        tri = reduce_rows(bins, rows, N).to(dtype)
-        rgb = tri.index_select(1, _SYM6).reshape(N, 6, 6)
-        depth = tri.index_select(1, _SYM7).reshape(N, 7, 7)
-        return GramStats(rgb=rgb, depth=depth, w2=tri[:, GRAM_ROW - 1].clone())
+        return reduce_rows(bins, rows, N)
+
+
+def gram_kernel(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tensor, depths: Tensor,
+                bins: TileBins, background: Tensor | None = None, variant: str = "per_channel",
+                depth_target: str = "normalized") -> GramStats:
+    """Same contract as ``nbs_edge.fisher.gram.gram_torch`` (float32 maths, no autograd):
+    means2d [N,2], conics [N,3], opacities [N], colors [N,C], depths [N] -> GramStats(rgb [N,6,6],
+    depth [N,7,7], w2 [N]) in the dtype of ``colors``; the depth Gram is of D / alpha (``normalized``, what the
+    trainer supervises) or of the expected depth D (``expected``)."""
+    tri = gram_rows(means2d, conics, opacities, colors, depths, bins, background, variant, depth_target)
+    tri = tri.to(colors.dtype)
+    N = colors.shape[0]
+    rgb = tri.index_select(1, _SYM6).reshape(N, 6, 6)
+    depth = tri.index_select(1, _SYM7).reshape(N, 7, 7)
+    return GramStats(rgb=rgb, depth=depth, w2=tri[:, GRAM_ROW - 1].clone())
 
 
 def block_pairs(means2d: Tensor, conics: Tensor, opacities: Tensor, bins: TileBins) -> int:

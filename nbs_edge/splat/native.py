@@ -120,6 +120,19 @@ def bin_native(means2d: Tensor, radii: Tensor, depths: Tensor, extents: Tensor, 
                     tiles_y=tiles_y, width=width, height=height, gauss_offsets=gauss_offsets, gauss_rows=gauss_rows)
 
 
+def hessian_diag_native(means: Tensor, quats: Tensor, scales: Tensor, proj: Projection, camera: RasterCamera,
+                        gram: Tensor) -> tuple[Tensor, Tensor]:
+    """FisherRF diag(J^T G J) [N, 11] for colour and depth from the Gram mode's reduced rows ``gram`` [N, GRAM_ROW]
+    (kernel.gram_rows) and the projection Jacobian J = d(mean2d, conic, opacity, depth)/d(means, scales, quats,
+    opacity), in C (csrc/project.c); Gaussians with ``proj.radii`` 0 get zeros. float32."""
+    N = means.shape[0]
+    args = [_f32(means), _f32(quats), _f32(scales), proj.radii.to(torch.int32).contiguous(), *_view_args(camera),
+            gram.float().contiguous()]
+    h_rgb, h_depth = torch.empty(N, 11), torch.empty(N, 11)
+    library().nbs_hessian_diag(N, *_ptrs(args), gram.shape[1], h_rgb.data_ptr(), h_depth.data_ptr(), kernel_threads())
+    return h_rgb, h_depth
+
+
 class _ShFunction(torch.autograd.Function):
     @staticmethod
     def forward(ctx, means: Tensor, campos: Tensor, sh0: Tensor, shN: Tensor, degree: int):

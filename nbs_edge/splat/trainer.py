@@ -32,6 +32,7 @@ from nbs_edge.splat.model import Gaussians
 from nbs_edge.splat.views import TrainingView
 
 Callback = Callable[["Trainer", int], None]
+PHASES = ("render", "losses", "backward", "optimizer", "densify")  # StepResult.phases: loss backward in backward
 
 
 @dataclass
@@ -45,6 +46,7 @@ class StepResult:
     num_gaussians: int
     densify: dict = field(default_factory=dict)
     seconds: float = 0.0
+    phases: dict[str, float] = field(default_factory=dict)  # seconds: render, losses, backward, optimizer, densify
 
 
 def scene_extent_of(views: Sequence[TrainingView], model: Gaussians) -> float:
@@ -231,25 +233,35 @@ class Trainer:
         for group in self.optimizer.param_groups:
             if group["name"] == "means":
                 group["lr"] = Gaussians.means_lr(self.cfg.lr, self.scene_extent, step, self.cfg.steps)
+        marks = [time.perf_counter()]
         out = self.model.render(cam, self.active_sh_degree(step), background, extras=True, normals=need_normals,
                                 backend=self.backend)
         self.strategy.step_pre_backward(out)
+        marks.append(time.perf_counter())
         terms = self._losses(view, index, out, step)
         loss = torch.stack(list(terms.values())).sum() if terms else torch.zeros(())
+        marks.append(time.perf_counter())
         if not bool(torch.isfinite(loss)):
             bad = [k for k, v in terms.items() if not bool(torch.isfinite(v))]
             raise DataError(f"Trainer.step {step}: non-finite loss terms {bad} on view '{view.name}'")
         if loss.requires_grad:
             loss.backward()
             self._check_grads(step, view)
+            marks.append(time.perf_counter())
             self.optimizer.step()
             self.optimizer.zero_grad(set_to_none=True)
             self.cameras.step()
+        else:
+            marks.append(marks[-1])
+        marks.append(time.perf_counter())
         report = self.strategy.step_post_backward(self.model, self.optimizer, out, step, self.generator)
+        marks.append(time.perf_counter())
         self.step_count = step
         values = {k: float(v.detach()) for k, v in terms.items()}
+        phases = dict(zip(PHASES, (b - a for a, b in zip(marks, marks[1:], strict=False)), strict=True))
         return StepResult(step=step, loss=float(loss.detach()), terms=values, view=index,
-                          num_gaussians=self.model.num_gaussians, densify=report, seconds=time.perf_counter() - t0)
+                          num_gaussians=self.model.num_gaussians, densify=report, seconds=time.perf_counter() - t0,
+                          phases=phases)
 
     def _check_grads(self, step: int, view: TrainingView) -> None:
         """DataError if a gradient holds NaN/inf (one sum per tensor: any NaN/inf makes it non-finite)."""

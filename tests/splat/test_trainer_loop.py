@@ -156,3 +156,12 @@ def test_refined_pose_applies_the_learned_correction(small_scene):
         C = make_pose(axis_angle_to_matrix(d[:3]), d[3:])
         expected = inverse(C @ inverse(t.views[i].T_world_camera))
         np.testing.assert_allclose(t.refined_pose(i), expected, atol=1e-6)
+
+
+def test_step_reports_its_phases(small_scene):
+    t = _trainer(small_scene)
+    r = t.step()
+    from nbs_edge.splat.trainer import PHASES
+
+    assert tuple(r.phases) == PHASES and all(v >= 0 for v in r.phases.values())
+    assert sum(r.phases.values()) <= r.seconds + 1e-6 and r.phases["render"] > 0 and r.phases["backward"] > 0

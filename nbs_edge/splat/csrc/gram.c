@@ -22,6 +22,57 @@
  * pairs into its row.  T_i is the forward's, not reconstructed by division. */
 #define GRAM_Q 6
 #define GRAM_LANES 8 /* packed arrays are zero padded to a multiple of this */
+
+/* The Gram mode's own tile layout: pixel p = h * HPIX + r * HALF + c (column half h of 8 columns, row r, column
+ * c), so a Gaussian's pixels form up to two contiguous ranges of half-rows, trimmed to its Reach columns too
+ * (half the pixels of whole rows for small Gaussians). Its pixel order never leaves this file. */
+#define HALF 8
+#define HPIX (TILE * HALF)
+#define NHALFROWS (2 * TILE)
+NBS_INLINE int gram_x(int p) { return (p / HPIX) * HALF + (p % HALF); }
+NBS_INLINE int gram_y(int p) { return (p % HPIX) / HALF; }
+
+typedef struct {
+    int n;
+    int q0[2], q1[2];
+} HalfSpan;
+
+/* Pixels of the tile (origin x0, y0) that Gaussian re can reach, as half-row ranges, half-rows with
+ * live[h * TILE + r] == 0 trimmed from both ends; returns the number of ranges. */
+NBS_INLINE int gram_span(const Reach *re, int x0, int y0, const int32_t *live, HalfSpan *sp) {
+    int r0, r1, c0, c1;
+    sp->n = 0;
+    if (!reach_box(re, x0, y0, &r0, &r1, &c0, &c1)) return 0;
+    for (int h = c0 / HALF; h <= c1 / HALF; ++h) {
+        int lo = r0, hi = r1;
+        while (lo <= hi && !live[h * TILE + lo]) ++lo;
+        while (hi >= lo && !live[h * TILE + hi]) --hi;
+        if (lo > hi) continue;
+        sp->q0[sp->n] = h * HPIX + lo * HALF;
+        sp->q1[sp->n] = h * HPIX + (hi + 1) * HALF;
+        sp->n++;
+    }
+    return sp->n;
+}
+
+/* live[h * TILE + r] = whether any flag of half-row (h, r) is nonzero. */
+NBS_INLINE void gram_live(const int32_t *flags, int32_t *live) {
+    for (int hr = 0; hr < NHALFROWS; ++hr) {
+        int32_t any = 0;
+        for (int c = 0; c < HALF; ++c) any |= flags[hr * HALF + c] != 0;
+        live[hr] = any;
+    }
+}
+
+NBS_INLINE void gram_pixels(const Scene *s, int t, float *px, float *py, int32_t *inside) {
+    const int x0 = (t % s->tiles_x) * TILE, y0 = (t / s->tiles_x) * TILE;
+    for (int p = 0; p < TPIX; ++p) {
+        const int x = x0 + gram_x(p), y = y0 + gram_y(p);
+        px[p] = (float)x + 0.5f;
+        py[p] = (float)y + 0.5f;
+        inside[p] = (x < s->width) && (y < s->height);
+    }
+}
 /* the Gram helpers are inlined into gram_tile, so they share its SIMD clone */
 #define GRAM_INLINE NBS_INLINE
 
@@ -97,9 +148,9 @@ GRAM_INLINE int gram_forward_tile(const Scene *s, const Reach *reach, int t, Gra
     float *restrict px = st->px, *restrict py = st->py, *restrict T = st->tf;
     float *restrict tb = gt->tb, *restrict al = gt->al, *restrict dsg = gt->ds, *restrict efs = gt->ef;
     int32_t *restrict cm = gt->cm;
-    int32_t active[TPIX], inside[TPIX], live[TILE];
+    int32_t active[TPIX], inside[TPIX], live[NHALFROWS];
     if (pairs_reserve(pl, TPIX, count + 1)) return 1;
-    tile_pixels(s, t, px, py, inside);
+    gram_pixels(s, t, px, py, inside);
     int32_t n_active = 0;
     float *restrict dsum = st->dsum;
     for (int p = 0; p < TPIX; ++p) {
@@ -109,15 +160,15 @@ GRAM_INLINE int gram_forward_tile(const Scene *s, const Reach *reach, int t, Gra
         active[p] = inside[p];
         n_active += active[p];
     }
-    live_rows(active, live);
+    gram_live(active, live);
     const int C = s->D - 1;
     int n = 0, k = 0;
     for (; k < count && n_active > 0; ++k) {
         pl->start[k] = n;
         const int32_t gi = s->isect_gauss[start + k];
         const Splat g = load_splat(s, gi);
-        Span sp;
-        if (!splat_span(&g, &reach[gi], x0, y0, live, &sp)) continue;
+        HalfSpan sp;
+        if (!gram_span(&reach[gi], x0, y0, live, &sp)) continue;
         if (n + TPIX > pl->cap && pairs_reserve(pl, n + TPIX, count + 1)) return 1;
         const float z = g.f[C];
         int32_t n_stopped = 0, any = 0;
@@ -148,7 +199,7 @@ GRAM_INLINE int gram_forward_tile(const Scene *s, const Reach *reach, int t, Gra
             }
         }
         n_active -= n_stopped;
-        if (n_stopped) live_rows(active, live);
+        if (n_stopped) gram_live(active, live);
         if (!any) continue;
         const int n0 = n;
         for (int i = 0; i < sp.n; ++i) {

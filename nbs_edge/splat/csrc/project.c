@@ -319,3 +319,64 @@ int nbs_project_backward(int N, const float *means, const float *quats, const fl
     free(part);
     return 0;
 }
+
+/* FisherRF: H = diag(J^T G J) per Gaussian from its reduced Gram row (gram.c's layout: row[0..20] the upper
+ * triangle of the 6x6 colour Gram, row[21..48] of the 7x7 depth Gram, s = (mean2d x, y, conic a, b, c, opacity,
+ * depth z)) and the projection Jacobian J = ds/dtheta, theta = (means 3, scales 3, quats 4, opacity 1), whose
+ * rows are this file's backward (the exact derivative of the projection above) applied to unit cotangents.
+ * Writes out_rgb, out_depth [N][11] (zero for culled Gaussians, radii == 0). */
+#define HESS_P 11
+void nbs_hessian_diag(int N, const float *means, const float *quats, const float *scales, const int32_t *radii,
+                      const float *viewmat, const float *intr, int width, int height, float near, float far,
+                      float eps2d, const float *gram, int gram_row, float *out_rgb, float *out_depth, int num_threads) {
+    const View v = make_view(viewmat, intr, width, height, near, far, eps2d);
+#pragma omp parallel for NBS_THREADS(num_threads) schedule(static)
+    for (int g = 0; g < N; ++g) {
+        float *hr = out_rgb + (int64_t)g * HESS_P, *hd = out_depth + (int64_t)g * HESS_P;
+        if (radii[g] <= 0) {
+            memset(hr, 0, sizeof(float) * HESS_P);
+            memset(hd, 0, sizeof(float) * HESS_P);
+            continue;
+        }
+        ProjState ps;
+        const float *m = means + 3 * (int64_t)g;
+        project_one(&v, m, quats + 4 * (int64_t)g, scales + 3 * (int64_t)g, &ps);
+        double J[7][HESS_P];
+        memset(J, 0, sizeof(J));
+        static const int rows[6] = {0, 1, 2, 3, 4, 6}; /* mean2d x, y, conic a, b, c, depth (row 5: opacity) */
+        for (int i = 0; i < 6; ++i) {
+            float g_m2[2] = {0, 0}, g_con[3] = {0, 0, 0}, g_dep = 0.0f, gm[3], gq[4], gs[3];
+            double gR[9] = {0}, gt[3] = {0};
+            const int r = rows[i];
+            if (r < 2) g_m2[r] = 1.0f;
+            else if (r < 5) g_con[r - 2] = 1.0f;
+            else g_dep = 1.0f;
+            project_backward_one(&v, m, &ps, g_m2, g_con, g_dep, NULL, gm, gq, gs, gR, gt);
+            for (int c = 0; c < 3; ++c) J[r][c] = gm[c];
+            for (int c = 0; c < 3; ++c) J[r][3 + c] = gs[c];
+            for (int c = 0; c < 4; ++c) J[r][6 + c] = gq[c];
+        }
+        J[5][10] = 1.0; /* opacity is a screen parameter itself */
+        const float *row = gram + (int64_t)g * gram_row;
+        double G6[6][6], G7[7][7];
+        for (int a = 0, k = 0; a < 6; ++a)
+            for (int b = a; b < 6; ++b, ++k) G6[a][b] = G6[b][a] = row[k];
+        for (int a = 0, k = 21; a < 7; ++a)
+            for (int b = a; b < 7; ++b, ++k) G7[a][b] = G7[b][a] = row[k];
+        for (int t = 0; t < HESS_P; ++t) {
+            double sr = 0.0, sd = 0.0;
+            for (int a = 0; a < 7; ++a) {
+                if (J[a][t] == 0.0) continue;
+                double gra = 0.0, gda = 0.0;
+                for (int b = 0; b < 7; ++b) {
+                    gda += G7[a][b] * J[b][t];
+                    if (a < 6 && b < 6) gra += G6[a][b] * J[b][t];
+                }
+                sr += J[a][t] * gra;
+                sd += J[a][t] * gda;
+            }
+            hr[t] = (float)(sr > 0.0 ? sr : 0.0); /* a diagonal of J^T G J (G PSD) is >= 0: rounding only */
+            hd[t] = (float)(sd > 0.0 ? sd : 0.0);
+        }
+    }
+}
