@@ -123,11 +123,16 @@ def _background_only(camera: RasterCamera, channels: int, background: Tensor | N
     return out
 
 
-def _check_finite(name: str, t: Tensor) -> None:
+def _check_finite(name: str, t: Tensor, per_gaussian: bool = False) -> None:
+    """DataError if ``t`` is not floating point or holds NaN/inf; ``per_gaussian`` rows name the first bad index."""
     if not torch.is_floating_point(t):
         raise DataError(f"rasterize: {name} must be a floating-point tensor, got {t.dtype}")
     if t.numel() and not bool(torch.isfinite(t).all()):
-        raise DataError(f"rasterize: {name} contains NaN or inf")
+        where = ""
+        if per_gaussian:
+            bad = ~torch.isfinite(t.reshape(t.shape[0], -1)).all(dim=1)
+            where = f" (first at Gaussian {int(bad.nonzero()[0])})"
+        raise DataError(f"rasterize: {name} contains NaN or inf{where}")
 
 
 def validate_inputs(means: Tensor, quats: Tensor, scales: Tensor, opacities: Tensor, colors: Tensor,
@@ -170,7 +175,7 @@ def validate_inputs(means: Tensor, quats: Tensor, scales: Tensor, opacities: Ten
     flat = torch.cat([t.detach().reshape(-1).to(means.dtype) for t in tensors.values()])
     if not bool(torch.isfinite(flat).all()):  # one pass over everything; name the culprit only on failure
         for name, t in tensors.items():
-            _check_finite(name, t.detach())
+            _check_finite(name, t.detach(), per_gaussian=name != "background")
     if N:
         if bool((scales.detach() <= 0).any()):
             raise DataError("rasterize: scales must be activated (> 0); got a non-positive scale")

@@ -117,3 +117,13 @@ def test_non_finite_input_names_the_first_gaussian(scene_factory, camera_factory
     params[0][23, 0] = float("nan")
     with pytest.raises(DataError, match="Gaussian 17"):
         project_native(*params[:4], camera_factory())
+
+
+def test_rasterize_names_the_first_non_finite_gaussian(scene_factory, camera_factory):
+    from nbs_edge.splat.rasterize import rasterize
+
+    params = scene_factory(30, seed=2)
+    params[1][11, 2] = float("nan")
+    params[1][25, 0] = float("inf")
+    with pytest.raises(DataError, match=r"quats contains NaN or inf \(first at Gaussian 11\)"):
+        rasterize(*params, camera_factory(), backend="kernel")

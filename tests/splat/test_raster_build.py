@@ -60,7 +60,8 @@ def _render(params, cam):
 
 
 @pytest.mark.skipif(shutil.which("cc") is None or not kernel.available(), reason="needs a C compiler and the kernel")
-def test_portable_serial_build_gives_the_same_results(tmp_path, monkeypatch, scene_factory, camera_factory, rel_err):
+def test_portable_serial_build_gives_the_same_results(tmp_path, monkeypatch, scene_factory, camera_factory, rel_err,
+                                                     caplog):
     """Without OpenMP and without SIMD clones (-DNBS_PORTABLE: what a CPU without AVX2 runs): the same outputs and
     gradients to float tolerance (the AVX2 / AVX-512 builds use FMA, and vector reductions add in another order)."""
     compile_flags, _ = build_ext_config.kernel_flags()
@@ -73,7 +74,10 @@ def test_portable_serial_build_gives_the_same_results(tmp_path, monkeypatch, sce
     with one_thread():
         ref_out, ref_grads = _render(params, cam)
         _swap_library(monkeypatch, lib_path)
-        assert kernel.simd_level() == 0 and kernel.openmp_max_threads() == 1
+        with caplog.at_level("INFO", logger="nbs_edge.splat.kernel"):
+            assert kernel.simd_level() == 0 and kernel.openmp_max_threads() == 1
+        lines = [r for r in caplog.records if r.name == "nbs_edge.splat.kernel"]
+        assert len(lines) == 1 and lines[0].levelname == "WARNING" and "portable" in lines[0].getMessage()
         out, grads = _render(params, cam)
     for a, b in zip(out, ref_out, strict=True):
         assert rel_err(a, b) <= 1e-6
