@@ -11,7 +11,7 @@ mask) are renders of that scene. The trained model starts from the scene with ji
 grey colours. One view per step, full loss set (0.8 L1 + 0.2 (1 - SSIM), Pearson depth, depth TV,
 scale regulariser every 10 steps, normal loss, flattening, mask BCE, camera corrections), SH degree
 +1 every 10 steps up to 3, densification on (refinement every 25 steps, capped at 1.1 N, so the
-timed model holds N..1.1 N Gaussians; the mean is reported). Warm-up: the first 30 steps (SH ramp,
+timed model holds N..1.1 N Gaussians; the mean is reported). Each case runs in its own interpreter (its peak RSS is its own). Warm-up: the first 30 steps (SH ramp,
 first Adam steps, first densification) are not timed, so every timed step runs at SH degree 3.
 Writes bench/results/train.json: a list of {backend, gaussians, width,
 height, steps_per_s (median wall), peak_rss_mb, cpu_ms_per_step (process CPU time of all threads
@@ -40,8 +40,12 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse  # noqa: E402
+import json  # noqa: E402
 import math  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import torch  # noqa: E402
 from rich.console import Console  # noqa: E402
@@ -159,20 +163,38 @@ def run_case(n: int, backend: str, steps: int, threads: int, scene, warmup: int 
             "raster_threads": int(os.environ.get("NBS_RASTER_THREADS", "0") or 0), **extra}
 
 
+def run_case_subprocess(n: int, width: int, height: int, backend: str, steps: int, warmup: int,
+                        torch_threads: int) -> dict:
+    """One case in a fresh interpreter, so its peak RSS is its own (not the heap an earlier case left behind)."""
+    cmd = [sys.executable, "-m", "bench.train", "--worker", backend, str(n), str(width), str(height), str(steps),
+           str(warmup), "--torch-threads", str(torch_threads)]
+    root = Path(__file__).resolve().parent.parent
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")])))
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=root, env=env, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"bench.train worker failed ({' '.join(cmd)}):\n{proc.stderr[-2000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer steps (same cases), under a minute")
     ap.add_argument("--threads", type=int, default=None, help="cores for the C kernel (default: all)")
     ap.add_argument("--torch-threads", type=int, default=1, help="torch intra-op threads (kernel backend)")
     ap.add_argument("--no-reference", action="store_true", help="skip the slow pure-torch reference")
+    ap.add_argument("--worker", nargs=6, metavar=("BACKEND", "N", "W", "H", "STEPS", "WARMUP"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     threads = set_threads(args.threads)
     os.environ.setdefault("NBS_RASTER_THREADS", str(threads))
+    if args.worker:
+        backend, n, w, h, steps, warmup = args.worker
+        scene = make_scene(int(n), width=int(w), height=int(h))
+        print(json.dumps(run_case(int(n), backend, int(steps), args.torch_threads, scene, int(warmup))))
+        return
     console = Console()
     commit = git_commit()
     rows = []
     for n, width, height in CASES:
-        scene = make_scene(n, width=width, height=height)
         backends = ["kernel", "kernel-v1"]
         if not args.no_reference and width * height <= REFERENCE_MAX_PIXELS:
             backends.append("reference")
@@ -182,7 +204,7 @@ def main() -> None:
             else:
                 steps, warmup = (2, 0) if args.quick else (6, 1)
             torch_threads = args.torch_threads if backend.startswith("kernel") else threads
-            rows.append({**run_case(n, backend, steps, torch_threads, scene, warmup), "commit": commit})
+            rows.append({**run_case_subprocess(n, width, height, backend, steps, warmup, torch_threads), "commit": commit})
             r = rows[-1]
             console.print(f"{backend:9s} N={n:6d} {width}x{height} {r['steps_per_s']:7.2f} steps/s  ({r['step_ms']:.1f} ms, "
                           f"{r['runs']} runs, CPU {r['cpu_ms_per_step']:.1f} ms/step, N mean {r['gaussians_mean']:.0f}, "
