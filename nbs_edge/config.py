@@ -484,6 +484,8 @@ class FisherConfig(Section):
         "auto", description="Hessian method: auto = kernel Gram mode if built, Hutchinson on GPU, else exact torch")
     sh_coefficients: bool = Field(True, description="colour Hessian w.r.t. the SH coefficients of every active "
                                   "band (False: the view-evaluated RGB only, as before)")
+    depth_target: Literal["normalized", "expected"] = Field(
+        "normalized", description="depth whose Hessian is taken: D / alpha (what the trainer supervises) or D")
 
     model_config = ConfigDict(extra="forbid", validate_assignment=True, populate_by_name=True)
 

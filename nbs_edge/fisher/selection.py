@@ -136,8 +136,9 @@ class FisherStrategy:
 
     def __init__(self, weights: ScoreWeights, lam: float = 1e-6, reduction: str = "per_parameter",
                  variant: str = "per_channel", method: str = "auto", probes: int = 8, name: str = "fisher",
-                 seed: int | None = None, sh_coefficients: bool = True):
+                 seed: int | None = None, sh_coefficients: bool = True, depth_target: str = "normalized"):
         self.weights, self.lam, self.reduction, self.variant = weights, lam, reduction, variant
+        self.depth_target = depth_target
         self.method, self.probes, self.name = method, probes, name
         self.sh_coefficients = sh_coefficients  # False: colour columns are the view colour (pre-SH scores)
         self.keep_hessians = False  # True: the Selection carries the candidates' Hessians (benchmarks)
@@ -155,7 +156,7 @@ class FisherStrategy:
         if not self.sh_coefficients and params.sh_jac is not None:
             params = params.without_sh()
         return compute_hessian(params, camera, self.resolve_method(params), self.variant, background,
-                               probes=self.probes, generator=self.generator)
+                               probes=self.probes, generator=self.generator, depth_target=self.depth_target)
 
     def select(self, candidates: Sequence[RasterCamera], context: SelectionContext,
                budget_s: float | None = None, k: int = 1) -> Selection:
@@ -217,4 +218,5 @@ def make_strategy(cfg: FisherConfig, seed: int | None = None) -> RandomStrategy 
     if cfg.strategy not in STRATEGIES:
         raise DataError(f"fisher: strategy must be one of {STRATEGIES}, got {cfg.strategy!r}")
     return FisherStrategy(ScoreWeights.from_config(cfg), cfg.lambda_, cfg.reduction, cfg.variant, cfg.method,
-                          cfg.hutchinson_probes, name=cfg.strategy, seed=seed, sh_coefficients=cfg.sh_coefficients)
+                          cfg.hutchinson_probes, name=cfg.strategy, seed=seed, sh_coefficients=cfg.sh_coefficients,
+                          depth_target=cfg.depth_target)

@@ -33,10 +33,10 @@ from nbs_edge.splat.types import GramStats
 
 _log = logging.getLogger(__name__)
 ROW_FIXED = 6  # == KernelConstants.row_fixed (checked at load): mean2d (2), conic (3), opacity (1), features
-GRAM_ROW = 21 + 28  # == KernelConstants.gram_row (checked at load): upper triangles of a 6x6 and a 7x7
+GRAM_ROW = 21 + 28 + 1  # == KernelConstants.gram_row (checked at load): triangles of a 6x6 and a 7x7, sum w^2
 
 LIB_STEM = "_raster_kernel"
-ABI_VERSION = 4  # nbs_raster_abi_version of the raster.c this module is written for
+ABI_VERSION = 5  # nbs_raster_abi_version of the raster.c this module is written for
 _lib: ctypes.CDLL | None = None
 _error: str | None = None
 _loaded = False
@@ -45,7 +45,7 @@ _i, _p, _f = ctypes.c_int, ctypes.c_void_p, ctypes.c_float
 _COMMON = [_i, _i, _i, _i, _p, _p, _p, _p, _p, _p, _i]  # W, H, tiles x, y, bins (2), Gaussians (4), D
 _FORWARD_ARGS = [_i] + _COMMON + [_p, _p, _p, _i]  # N first
 _BACKWARD_ARGS = [_i] + _COMMON + [_p, _p, _p, _p, _p, _i]
-_GRAM_ARGS = [_i] + _COMMON + [_p, _i, _p, _i]
+_GRAM_ARGS = [_i] + _COMMON + [_p, _i, _i, _p, _i]
 _VIEW = [_p, _p, _i, _i, _f, _f, _f]  # viewmat [16], intrinsics (fx, fy, cx, cy), W, H, near, far, eps2d
 # name: (argument types, result type); csrc/*.c
 SIGNATURES: dict[str, tuple[list, type | None]] = {
@@ -65,11 +65,13 @@ SIGNATURES: dict[str, tuple[list, type | None]] = {
                           _i], _i),
     "nbs_raster_block_pairs": ([_i, _i, _i, _i, _i, _p, _p, _p, _p, _p, _i], ctypes.c_int64),
     "nbs_raster_fma_ceiling": ([_i, _i], ctypes.c_int64),
+    "nbs_hessian_diag": ([_i, _p, _p, _p, _p, *_VIEW, _p, _i, _p, _p, _i], None),
     "nbs_raster_openmp_threads": ([], _i),
     "nbs_raster_simd_level": ([], _i),
 }
 SIMD_LEVELS = ("portable", "AVX2", "AVX-512 (x86-64-v4)")
 GRAM_VARIANTS = ("per_channel", "channel_sum")
+DEPTH_TARGETS = ("normalized", "expected")  # the depth output of the Gram mode: D / alpha, or D
 
 
 @dataclass(frozen=True)
@@ -90,7 +92,11 @@ _INT_CONSTANTS = ("tile", "row_fixed", "gram_row")
 
 
 def library_path() -> Path | None:
-    """The built shared library next to this file (any ABI suffix), or None."""
+    """The built shared library next to this file (any ABI suffix), or None; NBS_RASTER_LIBRARY names another
+    build of the same sources instead (``make asan``: the AddressSanitizer build)."""
+    override = os.environ.get("NBS_RASTER_LIBRARY")
+    if override:
+        return Path(override) if Path(override).exists() else None
     here = Path(__file__).resolve().parent
     for suffix in importlib.machinery.EXTENSION_SUFFIXES:
         candidate = here / f"{LIB_STEM}{suffix}"
@@ -291,13 +297,15 @@ def _symmetric_index(n: int) -> Tensor:
     return torch.maximum(tri, tri.T).reshape(-1)
 
 
-_SYM6, _SYM7 = _symmetric_index(6), 21 + _symmetric_index(7)  # columns of a Gram row
+_SYM6, _SYM7 = _symmetric_index(6), 21 + _symmetric_index(7)  # columns of a Gram row (row[49]: sum w^2)
 
 
 def _check_gram_inputs(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tensor, depths: Tensor,
-                       background: Tensor | None, variant: str) -> None:
+                       background: Tensor | None, variant: str, depth_target: str) -> None:
     if variant not in GRAM_VARIANTS:
         raise DataError(f"gram: variant must be one of {GRAM_VARIANTS}, got {variant!r}")
+    if depth_target not in DEPTH_TARGETS:
+        raise DataError(f"gram: depth_target must be one of {DEPTH_TARGETS}, got {depth_target!r}")
     if colors.dim() != 2 or colors.shape[1] < 1:
         raise DataError(f"gram_kernel: colors must be [N, C>=1], got {tuple(colors.shape)}")
     N, C = colors.shape
@@ -314,17 +322,14 @@ def _check_gram_inputs(means2d: Tensor, conics: Tensor, opacities: Tensor, color
                         f"{tuple(background.shape)}")
 
 
-def gram_kernel(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tensor, depths: Tensor,
-                bins: TileBins, background: Tensor | None = None, variant: str = "per_channel") -> GramStats:
-    """Same contract as ``nbs_edge.fisher.gram.gram_torch`` (float32 maths, no autograd):
-    means2d [N,2], conics [N,3], opacities [N], colors [N,C], depths [N] -> GramStats(rgb [N,6,6],
-    depth [N,7,7], w2 [N]) in the dtype of ``colors``."""
-    _check_gram_inputs(means2d, conics, opacities, colors, depths, background, variant)
-    lib = _load()
-    if lib is None:
-        raise RuntimeError(f"compiled raster kernel unavailable: {_error}")
+def gram_rows(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tensor, depths: Tensor, bins: TileBins,
+              background: Tensor | None = None, variant: str = "per_channel",
+              depth_target: str = "normalized") -> Tensor:
+    """The Gram mode's per-Gaussian rows [N, GRAM_ROW] float32 (csrc/gram.c's layout: upper triangles of the 6x6
+    colour and 7x7 depth Grams, then sum w^2); arguments as ``gram_kernel``."""
+    _check_gram_inputs(means2d, conics, opacities, colors, depths, background, variant, depth_target)
+    lib = library()
     N, C = colors.shape
-    dtype = colors.dtype
     with torch.no_grad():
         features = torch.cat([colors.detach().float(), depths.detach().float()[:, None]], dim=1).contiguous()
         bg = (torch.zeros(C) if background is None else background.detach().float()).contiguous()
@@ -333,14 +338,26 @@ def gram_kernel(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tens
                   opacities.detach().float().contiguous(), features)
         rows = torch.empty(bins.num_intersections, GRAM_ROW, dtype=torch.float32)
         rc = lib.nbs_raster_gram(N, *_common_args(bins, inputs, C + 1), _ptr(bg), int(variant == "channel_sum"),
-                                 _ptr(rows), kernel_threads())
+                                 int(depth_target == "normalized"), _ptr(rows), kernel_threads())
         if rc != 0:
             raise MemoryError(f"raster kernel Gram mode failed (code {rc})")
         # a Gaussian has rows in a few tiles only: float32 sums lose nothing measurable (tests: 1e-5)
-        tri = reduce_rows(bins, rows, N).to(dtype)
-        rgb = tri.index_select(1, _SYM6).reshape(N, 6, 6)
-        depth = tri.index_select(1, _SYM7).reshape(N, 7, 7)
-        return GramStats(rgb=rgb, depth=depth, w2=tri[:, GRAM_ROW - 1].clone())
+        return reduce_rows(bins, rows, N)
+
+
+def gram_kernel(means2d: Tensor, conics: Tensor, opacities: Tensor, colors: Tensor, depths: Tensor,
+                bins: TileBins, background: Tensor | None = None, variant: str = "per_channel",
+                depth_target: str = "normalized") -> GramStats:
+    """Same contract as ``nbs_edge.fisher.gram.gram_torch`` (float32 maths, no autograd):
+    means2d [N,2], conics [N,3], opacities [N], colors [N,C], depths [N] -> GramStats(rgb [N,6,6],
+    depth [N,7,7], w2 [N]) in the dtype of ``colors``; the depth Gram is of D / alpha (``normalized``, what the
+    trainer supervises) or of the expected depth D (``expected``)."""
+    tri = gram_rows(means2d, conics, opacities, colors, depths, bins, background, variant, depth_target)
+    tri = tri.to(colors.dtype)
+    N = colors.shape[0]
+    rgb = tri.index_select(1, _SYM6).reshape(N, 6, 6)
+    depth = tri.index_select(1, _SYM7).reshape(N, 7, 7)
+    return GramStats(rgb=rgb, depth=depth, w2=tri[:, GRAM_ROW - 1].clone())
 
 
 def block_pairs(means2d: Tensor, conics: Tensor, opacities: Tensor, bins: TileBins) -> int:
