@@ -19,8 +19,11 @@ _NUMBERS = {"ignore_unknown_options": True, "allow_interspersed_args": False}
 
 def _kinematics(config: Path | None):
     from nbs_edge.planning.kinematics import Gen3Kinematics
+    from nbs_edge.splat.threads import apply_thread_config
 
-    return Gen3Kinematics.from_config(load_config(config))
+    cfg = load_config(config)
+    apply_thread_config(cfg.splat)  # this command's entry point: torch's threads as the runtime sets them
+    return Gen3Kinematics.from_config(cfg)
 
 
 def _floats(values: list[str], n: int, what: str) -> np.ndarray:
