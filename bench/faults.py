@@ -9,7 +9,7 @@ model file, 10k fuzzed Kortex frames), runs what meets it, and records: what was
 code, whether the arm was stopped first, the messages recovered against the independent ``mcap``
 reader, the views and touches lost (recorded before vs after), and held / broke (bench/faults_logic.py).
 
-Writes ``bench/results/faults.json`` and ``faults.md`` (``--quick``: ``faults_quick.*``; ``--only``
+Writes ``bench/results/faults.json`` and ``faults.md`` (``faults.png``; ``--quick``: ``faults_quick.*``; ``--only``
 writes nothing unless ``--name`` is given). ``--jobs N`` runs independent cases in N processes: each
 row's seconds are then measured under that contention, and the machine load is in the results.
 """
@@ -28,9 +28,10 @@ from pathlib import Path
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from bench.common import RESULTS_DIR, provenance, stale_banner, write_results
+from bench.common import RESULTS_DIR, provenance, write_results
 from bench.faults_harness import CASES, Case, run_case
 from bench.faults_logic import FaultRow, summary
+from bench.faults_report import write_markdown, write_plot
 
 CASE_MODULES = ("bench.faults_resume", "bench.faults_storage", "bench.faults_recording", "bench.faults_kortex",
                 "bench.faults_signals", "bench.faults_cli", "bench.faults_devices")
@@ -99,42 +100,6 @@ def document(rows: list[FaultRow], argv: list[str], args: argparse.Namespace, se
             "cpus": os.cpu_count()}
 
 
-def _cell(v: object) -> str:
-    if v is None:
-        return "n/a"
-    if isinstance(v, bool):
-        return "yes" if v else "**no**"
-    return str(v)
-
-
-def write_markdown(doc: dict, path: Path) -> None:
-    la, lb = doc["load_avg_start"], doc["load_avg_end"]
-    lines = ["# Fault matrix (issue 18)", "", *stale_banner(doc),
-             f"**{doc['held']} of {doc['total']} held.** Commit {str(doc['commit'])[:10]}; "
-             f"{doc['seconds'] / 60:.1f} min on {doc['cpus']} cores, {doc['config']['jobs']} case(s) at a time; "
-             f"load average (1/5/15 min) {la[0]:.1f}/{la[1]:.1f}/{la[2]:.1f} at the start, "
-             f"{lb[0]:.1f}/{lb[1]:.1f}/{lb[2]:.1f} at the end.", "",
-             "Held: exit code as the issue asks, arm stopped first where it was moving, no view, touch or message "
-             "recorded before the fault missing after it (messages per file, counted by the independent `mcap` "
-             "reader), and every behaviour check passed. n/a: not applicable to the row (no arm moving, no "
-             "recording).", "",
-             "| fault | injected | exit | arm stopped first | messages before -> after (lost) | views before -> "
-             "after (lost) | held | s |", "|---|---|---|---|---|---|---|---|"]
-    for r in doc["faults"]:
-        msgs = "n/a" if r["lost_messages"] is None else \
-            f"{r['messages_before']} -> {r['messages_after']} ({r['lost_messages']})"
-        views = "n/a" if r["lost_views"] is None else f"{r['views_before']} -> {r['views_after']} ({r['lost_views']})"
-        held = "held" if r["held"] else "**BROKE**: " + "; ".join(r["broke_because"])
-        lines.append(f"| {r['name']} | {r['injected']} | {_cell(r['exit_code'])} | {_cell(r['arm_stopped_first'])} "
-                     f"| {msgs} | {views} | {held} | {r['seconds']:.1f} |")
-    lines += ["", "## Details", ""]
-    for r in doc["faults"]:
-        checks = ", ".join(f"{k}: {'ok' if v else 'FAILED'}" for k, v in r["checks"].items())
-        lines.append(f"- **{r['name']}**: {r['detail'] or '-'}" + (f" Checks: {checks}." if checks else ""))
-    lines += ["", f"Command: `{doc['command']}`", ""]
-    path.write_text("\n".join(lines) + "\n")
-
-
 def main(argv: list[str] | None = None) -> dict | None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="the quick subset (a few minutes)")
@@ -149,7 +114,7 @@ def main(argv: list[str] | None = None) -> dict | None:
     cases = select(load_cases(), args.quick, args.only)
     if args.list:
         for c in cases:
-            console.print(f"{c.name:32s} {'quick ' if c.quick else '      '}{c.injected}")
+            print(f"{c.name:30s} {c.group:10s} {'quick' if c.quick else '     '} {c.injected}")
         return None
     work_root = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="nbs-faults-"))
     work_root.mkdir(parents=True, exist_ok=True)
@@ -166,7 +131,8 @@ def main(argv: list[str] | None = None) -> dict | None:
     if name is not None:
         path = write_results(name, doc)
         write_markdown(doc, RESULTS_DIR / f"{name}.md")
-        console.print(f"wrote {path} and {name}.md")
+        write_plot(doc, RESULTS_DIR / f"{name}.png")
+        console.print(f"wrote {path}, {name}.md and {name}.png")
     return doc
 
 

@@ -42,7 +42,7 @@ def camera_silence(row: FaultRow, ctx: CaseContext) -> None:
                   "arm closed at the end": not sup.arm.connected}
 
 
-@case("arm-move-failure", "every selection round's first move fails (trajectory blocked)", quick=True,
+@case("arm-move-failure", "every selection round's first move fails (trajectory blocked)",
       group="devices")
 def arm_move_failure(row: FaultRow, ctx: CaseContext) -> None:
     cfg = tiny_config(supervisor={"views_to_add": 2, "select_every": 30}, train={"steps": 90})
@@ -61,8 +61,8 @@ def arm_move_failure(row: FaultRow, ctx: CaseContext) -> None:
                   f"all {want} views taken": row.after.views is not None and len(set(row.after.views)) == want}
 
 
-@case("arm-fault", "the arm faults 30 % into the first selected move (joint 4 overcurrent)", quick=True,
-      group="devices")
+@case("arm-fault", "the arm faults 30 % into the first selected move (joint 4 overcurrent)",
+      quick=True, group="devices")
 def arm_fault(row: FaultRow, ctx: CaseContext) -> None:
     cfg = tiny_config(train={"steps": 400}, supervisor={"select_every": 40, "views_to_add": 3})
     probe = RunProbe()

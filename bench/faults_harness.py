@@ -82,6 +82,18 @@ def run_case(c: Case, work_root: Path) -> FaultRow:
     return row
 
 
+def cli(*args: str) -> tuple[int, str]:
+    """``nbs-edge ARGS`` in this process: (exit code, output); an exception that escaped the command (a
+    traceback for its user) is exit code -1."""
+    from typer.testing import CliRunner
+
+    from nbs_edge.cli.app import app
+
+    res = CliRunner().invoke(app, list(args), env={"COLUMNS": "200"})
+    crashed = res.exception is not None and not isinstance(res.exception, SystemExit)
+    return (-1 if crashed else res.exit_code), res.output
+
+
 # --------------------------------------------------------------------------- in-process supervisor runs
 
 
@@ -101,8 +113,7 @@ class RunProbe:
         self.order: list[str] = []
         self.sup: Any = None
         self.at_fault: Recorded | None = None
-        self.fault_at_s: float | None = None
-        self._t0 = time.monotonic()
+        self.fault_t: float | None = None  # time.monotonic() of the fault
 
     def hook(self, sup: Any) -> None:
         """The Supervisor's ``on_rig``: wrap the arm and, once it opens, the recording."""
@@ -134,7 +145,7 @@ class RunProbe:
         """Called by the injector as it injects: what is recorded at this moment."""
         if self.at_fault is not None:
             return
-        self.fault_at_s = time.monotonic() - self._t0
+        self.fault_t = time.monotonic()
         self.order.append("fault")
         sup = self.sup
         writer = sup.state.writer if sup is not None and sup.state is not None else None

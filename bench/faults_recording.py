@@ -8,7 +8,7 @@ from __future__ import annotations
 from collections import Counter
 from pathlib import Path
 
-from bench.faults_harness import CaseContext, case
+from bench.faults_harness import CaseContext, case, cli
 from bench.faults_logic import FaultRow, Recorded
 
 SESSION_VIEWS, CHUNK_BYTES = 12, 12 * 1024  # a session in many small chunks (as tests/recording does)
@@ -23,16 +23,6 @@ def _session(ctx: CaseContext) -> tuple[Path, bytes]:
     return src, src.read_bytes()
 
 
-def _cli(*args: str) -> tuple[int, str]:
-    from typer.testing import CliRunner
-
-    from nbs_edge.cli.app import app
-
-    res = CliRunner().invoke(app, list(args), env={"COLUMNS": "200"})
-    crashed = res.exception is not None and not isinstance(res.exception, SystemExit)
-    return (-1 if crashed else res.exit_code), res.output
-
-
 def _info_and_recover(row: FaultRow, bad: Path, reference: Counter, pristine: Counter, damaged_kind: str) -> None:
     """Run `record info` and `record recover` on ``bad``; fill the row against ``reference`` (what the
     ``mcap`` library still reads of it)."""
@@ -40,8 +30,8 @@ def _info_and_recover(row: FaultRow, bad: Path, reference: Counter, pristine: Co
 
     fixed = bad.with_name("fixed.mcap")
     files_before = sorted(p.name for p in bad.parent.iterdir())
-    info_rc, info = _cli("record", "info", str(bad))
-    rc, out = _cli("record", "recover", str(bad), str(fixed))
+    info_rc, info = cli("record", "info", str(bad))
+    rc, out = cli("record", "recover", str(bad), str(fixed))
     got = library_messages(fixed) if rc == 0 else Counter()
     row.exit_code, row.expected_exit = rc, (0,)
     row.before = Recorded(messages={bad.name: sum(reference.values())})
@@ -73,8 +63,8 @@ def _damaged(ctx: CaseContext, at_fraction: float, replace: int | None, n: int) 
     return bad, readable_chunks(damaged, units(data)), library_messages(src)
 
 
-@case("mcap-flipped-byte", "one byte flipped in the middle of a mid-file chunk of a finished session", quick=True,
-      group="recording")
+@case("mcap-flipped-byte", "one byte flipped in the middle of a mid-file chunk of a finished session",
+      quick=True, group="recording")
 def mcap_flipped_byte(row: FaultRow, ctx: CaseContext) -> None:
     bad, reference, pristine = _damaged(ctx, 0.5, None, 1)
     _info_and_recover(row, bad, reference, pristine, "CORRUPT")
@@ -97,7 +87,7 @@ def mcap_footer_truncated(row: FaultRow, ctx: CaseContext) -> None:
     bad.write_bytes(data[:-30])
     pristine = library_messages(src)
     _info_and_recover(row, bad, pristine, pristine, "TRUNCATED")
-    _, info = _cli("record", "info", str(bad))
+    _, info = cli("record", "info", str(bad))
     row.checks["reports 0 messages lost, not bytes"] = "0 messages lost" in info
 
 
@@ -119,7 +109,7 @@ def mcap_truncated_offsets(row: FaultRow, ctx: CaseContext) -> None:
         bad, fixed = ctx.work / f"cut{cut}.mcap", ctx.work / f"fixed{cut}.mcap"
         bad.write_bytes(data[:cut])
         reference = Counter(k for s, e, msgs in pristine_units if e <= cut for k in msgs)
-        rc, _ = _cli("record", "recover", str(bad), str(fixed))
+        rc, _ = cli("record", "recover", str(bad), str(fixed))
         codes.append(rc)
         got = library_messages(fixed) if rc == 0 else Counter()
         before, after = before + sum(reference.values()), after + sum((reference & got).values())
@@ -144,8 +134,8 @@ def mcap_any_layout(row: FaultRow, ctx: CaseContext) -> None:
         src, fixed = ctx.work / f"{layout}.mcap", ctx.work / f"{layout}.fixed.mcap"
         write_reference(src, layout)
         want = library_messages(src)
-        info_rc, info = _cli("record", "info", str(src))
-        rc, _ = _cli("record", "recover", str(src), str(fixed))
+        info_rc, info = cli("record", "info", str(src))
+        rc, _ = cli("record", "recover", str(src), str(fixed))
         got = library_messages(fixed) if rc == 0 else Counter()
         codes += [info_rc, rc]
         before, after = before + sum(want.values()), after + sum((want & got).values())

@@ -208,8 +208,8 @@ def kill9_initial_views(row: FaultRow, ctx: CaseContext) -> None:
     row.checks["finished"] = metrics(out).get("views") == 5
 
 
-@case("kill9-training", "kill -9 in training before the first selection (step >= 20), then --resume", quick=True,
-      group="kill")
+@case("kill9-training", "kill -9 in training before the first selection (step >= 20), then --resume",
+      quick=True, group="kill")
 def kill9_training(row: FaultRow, ctx: CaseContext) -> None:
     out = _kill9_then_resume(row, ctx, lambda s: s.get("phase") == "training" and s.get("step", 0) >= 20, 4,
                              train={"steps": 90, "checkpoint_every": 10},
