@@ -17,6 +17,7 @@ row's seconds are then measured under that contention, and the machine load is i
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
 import shutil
 import sys
@@ -80,7 +81,7 @@ def run_matrix(cases: list[Case], work_root: Path, jobs: int, console: Console) 
                 done(run_case(c, work_root))
         else:
             bar.update(task, description=f"{jobs} at a time")
-            with ProcessPoolExecutor(max_workers=jobs) as pool:
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
                 futures = [pool.submit(_run_by_name, c.name, str(work_root)) for c in cases]
                 for f in as_completed(futures):
                     done(f.result())
@@ -96,6 +97,7 @@ def document(rows: list[FaultRow], argv: list[str], args: argparse.Namespace, se
     prov = provenance(argv, config)
     return {"faults": [r.to_json() for r in rows], **summary(rows), "commit": prov["commit"],
             "dirty": prov["dirty"], "command": prov["command"], "config": config, "seconds": round(seconds, 1),
+            "cpu_seconds": round(sum(r.extra.get("cpu_seconds", 0.0) for r in rows), 1),
             "load_avg_start": [round(x, 2) for x in load[0]], "load_avg_end": [round(x, 2) for x in load[1]],
             "cpus": os.cpu_count()}
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import resource
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
@@ -59,6 +60,13 @@ class _Collect(logging.Handler):
         self.records.append(record)
 
 
+def _cpu_seconds() -> float:
+    """CPU time (user + system) of this process and of the children it waited for: unlike wall time it
+    hardly grows when other processes share the cores."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def run_case(c: Case, work_root: Path) -> FaultRow:
     """Run one case in a fresh folder; its log records are kept apart from the console. A case that
     raises is a broken row naming the error (whatever it had filled in is kept)."""
@@ -69,13 +77,14 @@ def run_case(c: Case, work_root: Path) -> FaultRow:
     handler, level = _Collect(ctx.records), root.level
     root.addHandler(handler)
     root.setLevel(logging.INFO)
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), _cpu_seconds()
     try:
         c.fn(row, ctx)
     except Exception as exc:  # noqa: BLE001 - a case that fails is a finding, not a crash of the matrix
         row.error = f"{type(exc).__name__}: {str(exc).splitlines()[0][:300] if str(exc) else ''}"
     finally:
         row.seconds = time.perf_counter() - t0
+        row.extra["cpu_seconds"] = round(_cpu_seconds() - cpu0, 2)
         root.removeHandler(handler)
         root.setLevel(level)
     (ctx.work / "log.txt").write_text(ctx.log_text() + "\n")

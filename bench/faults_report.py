@@ -22,7 +22,11 @@ def write_markdown(doc: dict, path: Path) -> None:
              f"**{doc['held']} of {doc['total']} held.** Commit {str(doc['commit'])[:10]}; "
              f"{doc['seconds'] / 60:.1f} min on {doc['cpus']} cores, {doc['config']['jobs']} case(s) at a time; "
              f"load average (1/5/15 min) {la[0]:.1f}/{la[1]:.1f}/{la[2]:.1f} at the start, "
-             f"{lb[0]:.1f}/{lb[1]:.1f}/{lb[2]:.1f} at the end.", "",
+             f"{lb[0]:.1f}/{lb[1]:.1f}/{lb[2]:.1f} at the end. CPU time of the cases (the bench process and the "
+             f"runs it waited for): {doc.get('cpu_seconds', 0) / 60:.1f} min, which hardly grows with the load: on "
+             "2 quiet cores the matrix needs at least half of it as wall time, plus the runs' waits.", "",
+             "Touches: the supervisor on this commit records no touches (no touch stage yet), so every run row "
+             "counts 0 before and 0 after.", "",
              "Held: exit code as the issue asks, arm stopped first where it was moving, no view, touch or message "
              "recorded before the fault missing after it (messages per file, counted by the independent `mcap` "
              "reader), and every behaviour check passed. n/a: not applicable to the row (no arm moving, no "

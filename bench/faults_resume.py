@@ -68,8 +68,8 @@ def metrics(folder: Path) -> dict[str, Any]:
 def last_line(res: subprocess.CompletedProcess) -> str:
     """The run's own account of how it ended: its error line, else the exit status."""
     for line in reversed((res.stdout + res.stderr).splitlines()):
-        for mark in ("run ended: ", "configuration error: ", "Error: "):
-            if mark in line:
+        for mark in ("run ended: ", "configuration error: ", "error: "):
+            if mark in line and (mark != "error: " or line.startswith(mark)):  # the CLI's own error line
                 return line[line.index(mark):][:300]
     return f"exit {res.returncode}"
 
@@ -189,7 +189,7 @@ def _kill9_then_resume(row: FaultRow, ctx: CaseContext, ready: Any, total_views:
         salvaged = sum(1 for _ in r.messages())
     res = resume_cli(out)
     row.exit_code, row.expected_exit, row.after = res.returncode, (0,), tally(out)
-    row.detail = last_line(res)
+    row.detail = f"arm: n/a, kill -9 leaves the run nothing to stop it with; resume: {last_line(res)}"
     final = row.after.views or []
     row.checks = {"state.json views are recorded": set(killed_views) <= set(row.before.views or []),
                   "salvage reads what the mcap reader reads": salvaged >= (row.before.total_messages or 0),

@@ -10,7 +10,15 @@ from collections import Counter
 import pytest
 
 from bench.faults_harness import CASES, Case, run_case
-from bench.faults_logic import FaultRow, Recorded, lost_messages, lost_touches, lost_views, stopped_first, summary
+from bench.faults_logic import (
+    FaultRow,
+    Recorded,
+    lost_messages,
+    lost_touches,
+    lost_views,
+    stopped_first,
+    summary,
+)
 from bench.faults_tally import read_file, tally
 
 
