@@ -12,15 +12,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from nbs_edge.errors import DeviceInitError
+from nbs_edge.errors import ConfigError, DeviceInitError
 
 log = logging.getLogger(__name__)
 
 FLOAT_TYPES = ("tensor(float)", "tensor(float16)")
 
 
-class ModelFileError(DeviceInitError):
-    """A model file is missing, is not ONNX, or its signature is not the one expected."""
+class ModelFileError(DeviceInitError, ConfigError):
+    """A model file is missing, is not ONNX, or its signature is not the one expected.
+
+    Also a ConfigError: found only at run time, but a restart cannot mend it, so the run exits 2 and
+    systemd's ``RestartPreventExitStatus=2`` ends the restart loop (lifecycle.run_main)."""
 
 
 @dataclass(frozen=True)

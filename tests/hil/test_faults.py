@@ -101,6 +101,34 @@ def test_absent_device_fails_before_anything_moves(tmp_path):
     assert sup.trainer is None
 
 
+def test_a_bad_model_file_is_a_config_error_exit_2_with_the_arm_stopped(tmp_path):
+    """Found only at run time, but restarting cannot help: exit 2 so systemd's RestartPreventExitStatus=2
+    ends the loop (issue 18, item 8). The arm had connected, so it is stopped before the devices close."""
+    model = tmp_path / "depth.onnx"
+    model.write_bytes(b"\x89PNG this is not a model" * 10)
+    cfg = tiny_config(priors={"mono_depth": {"type": "onnx", "model_path": str(model)}})
+    order = []
+
+    def hook(sup):
+        orig_stop, orig_close = sup.arm.stop, sup.arm.close
+
+        async def stop():
+            order.append("stop")
+            await orig_stop()
+
+        async def close():
+            order.append("close")
+            await orig_close()
+
+        sup.arm.stop, sup.arm.close = stop, close
+
+    sup, out = run(cfg, tmp_path / "s", hook)
+    assert out.exit_code == 2, out.reason
+    assert "ModelFileError" in out.reason and str(model) in out.reason and "not a loadable ONNX model" in out.reason
+    assert order and order[0] == "stop" and "close" in order
+    assert sup.trainer is None
+
+
 @pytest.mark.parametrize("missing", ["/camera/camera0/color"])
 def test_replay_without_required_topics_lists_them(tmp_path, missing):
     from nbs_edge.recording import SessionWriter
