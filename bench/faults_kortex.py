@@ -82,15 +82,22 @@ def _kortex_run(row: FaultRow, ctx: CaseContext, inject: Callable[[Any, Any], An
     return sup, outcome
 
 
-@case("cyclic-session-reopened", "the twin expires every UDP cyclic session as round 0 starts (it lets them re-open)",
-      group="kortex")
-def cyclic_session_reopened(row: FaultRow, ctx: CaseContext) -> None:
+def _expire_cyclic_sessions(refuse_reopen: bool) -> Callable[[Any, Any], Any]:
+    """The controller drops every cyclic session (its session timeout, a network blip), as
+    tests/hil/test_cyclic_session.py does; with ``refuse_reopen`` it answers no UDP CreateSession."""
+
     async def expire(sup: Any, server: Any) -> None:
-        server.faults.ignore_udp_create_session = False
+        server.faults.ignore_udp_create_session = refuse_reopen
         sup.arm.twin.call(server.expire_cyclic_sessions)
         await asyncio.sleep(1.5)
 
-    sup, outcome = _kortex_run(row, ctx, expire)
+    return expire
+
+
+@case("cyclic-session-reopened", "the twin expires every UDP cyclic session as round 0 starts (it lets them re-open)",
+      group="kortex")
+def cyclic_session_reopened(row: FaultRow, ctx: CaseContext) -> None:
+    sup, outcome = _kortex_run(row, ctx, _expire_cyclic_sessions(refuse_reopen=False))
     row.expected_exit = (0,)
     kinds = [e.kind for e in sup.events.all() if e.stage == "arm:gen3"]
     row.checks = {"lost and re-opened, as events": "cyclic_session_lost" in kinds
@@ -102,12 +109,7 @@ def cyclic_session_reopened(row: FaultRow, ctx: CaseContext) -> None:
 @case("cyclic-session-lost-for-good", "the twin expires every UDP cyclic session and refuses to re-open them",
       group="kortex")
 def cyclic_session_lost_for_good(row: FaultRow, ctx: CaseContext) -> None:
-    async def expire(sup: Any, server: Any) -> None:
-        server.faults.ignore_udp_create_session = True
-        sup.arm.twin.call(server.expire_cyclic_sessions)
-        await asyncio.sleep(1.5)
-
-    sup, outcome = _kortex_run(row, ctx, expire)
+    sup, outcome = _kortex_run(row, ctx, _expire_cyclic_sessions(refuse_reopen=True))
     row.expected_exit, row.arm_required = (1,), True
     row.checks = {"fails with a clear reason": "cyclic feedback lost" in outcome.reason,
                   "recorded as an event": bool(sup.events.of_kind("cyclic_session_failed", "arm:gen3"))}
