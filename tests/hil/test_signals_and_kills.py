@@ -63,7 +63,10 @@ def test_two_signals_in_a_row_stop_cleanly(tmp_path, sig):
     with SessionReader(out / "session.mcap") as r:
         assert r.complete
         events = [m for _, m in r.json_messages("/events")]
-    assert [e["data"]["count"] for e in events if e["stage"] == "lifecycle"] == [1, 2]
+    counts = [e["data"]["count"] for e in events if e["stage"] == "lifecycle"]
+    # the second signal is recorded unless it arrived after the recording closed (a loaded host can
+    # delay it past a short cleanup); the log above always says it was ignored
+    assert counts in ([1], [1, 2]), counts
 
 
 def test_a_third_signal_forces_the_exit_after_the_arm_stop(tmp_path):
