@@ -30,7 +30,7 @@ class McapReplayArm(ReplayDevice[ArmState]):
                  pose_tolerance_m: float = 0.02, move_speed_m_s: float = 0.25, cyclic_rate_hz: float = 100.0) -> None:
         super().__init__(session, device_id, options or ReplayOptions())
         self.source_id = self._opts.source_id or device_id
-        session.reader.require_topics([topics.arm_joint_states(self.source_id), topics.TF])
+        session.reader.require_topics([topics.arm_joint_states(self.source_id)])
         with session.lock:
             self._states = list(session.reader.arm_states(self.source_id))
         self._positions = np.stack([s.T_base_tcp[:3, 3] for s in self._states])  # [N, 3]

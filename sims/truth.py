@@ -145,7 +145,7 @@ class ReplayTruth:
     def candidate_pool(self) -> np.ndarray:
         """Camera poses [M, 4, 4] of the recorded training frames: the only places a replay arm can go."""
         with self.session.lock:
-            poses = [p.T for p in self.reader.poses(child=topics.frame_id(self.camera_id))]
+            poses = [p.T for p in self.reader.camera_poses(self.camera_id)]
         return np.stack(poses) if poses else np.zeros((0, 4, 4))
 
     def heldout_views(self, n: int, seed: int = 0) -> list[HeldOutView]:

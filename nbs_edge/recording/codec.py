@@ -1,9 +1,9 @@
 """Encoding of readings to Foxglove protobuf message bytes and back (pure functions, no I/O).
 
-Poses: a ``foxglove.FrameTransform`` (translation + quaternion, what Foxglove shows) followed by
-protobuf field 1000 holding the exact 4x4 float64 matrix (16 packed little-endian doubles,
-row-major). Protobuf readers that do not know field 1000 (Foxglove) skip it; ours read it back
-bit-exact and fall back to the quaternion for files from other writers.
+Poses: ``foxglove.FrameTransform`` (an edge of the TF tree) and ``foxglove.PoseInFrame`` (the pose a
+reading carries), float64 translation + quaternion: exact to ~1e-16 (resume keeps its exact poses
+in the checkpoint and in ``/views``). Files of earlier versions carry the exact 4x4 matrix in a
+private protobuf field 1000 after a FrameTransform; it is still read back, never written.
 """
 
 from __future__ import annotations
@@ -15,6 +15,9 @@ from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.JointState_pb2 import JointState
 from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
@@ -23,7 +26,7 @@ from google.protobuf.message import DecodeError
 from nbs_edge.errors import DataError
 from nbs_edge.geometry import PinholeCamera, make_pose, matrix_to_quat, quat_to_matrix
 
-EXACT_POSE_FIELD = 1000
+EXACT_POSE_FIELD = 1000  # read only (files of earlier versions)
 _EXACT_TAG = bytes([0xC2, 0x3E, 0x80, 0x01])  # varint((1000 << 3) | 2), varint(128)
 _EXACT_LEN = len(_EXACT_TAG) + 128
 _MAX_DEPTH_16UC1_M = 65.535
@@ -43,24 +46,51 @@ def _parse(cls: type, data: bytes, what: str):  # noqa: ANN202 - returns a proto
 # --------------------------------------------------------------------------- poses
 
 
-def encode_transform(parent: str, child: str, T: np.ndarray, t_ns: int) -> bytes:
-    """FrameTransform parent->child (T = T_parent_child, 4x4 float64) plus the exact matrix."""
+def _checked_pose(T: np.ndarray, what: str) -> np.ndarray:
     T = np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise DataError(f"pose {parent}->{child}: expected a finite 4x4 matrix, got shape {T.shape}")
+        raise DataError(f"pose {what}: expected a finite 4x4 matrix, got shape {T.shape}")
+    return T
+
+
+def pose_message(T: np.ndarray, what: str = "pose") -> Pose:
+    """foxglove.Pose of a 4x4 float64 rigid transform."""
+    T = _checked_pose(T, what)
     q = matrix_to_quat(T[:3, :3])
-    msg = FrameTransform(parent_frame_id=parent, child_frame_id=child,
-                         translation=Vector3(x=T[0, 3], y=T[1, 3], z=T[2, 3]),
-                         rotation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))
+    return Pose(position=Vector3(x=T[0, 3], y=T[1, 3], z=T[2, 3]), orientation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))
+
+
+def pose_matrix(pose: Pose) -> np.ndarray:
+    """4x4 float64 of a foxglove.Pose."""
+    t, r = pose.position, pose.orientation
+    return make_pose(quat_to_matrix([r.x, r.y, r.z, r.w]), [t.x, t.y, t.z])
+
+
+def encode_transform(parent: str, child: str, T: np.ndarray, t_ns: int) -> bytes:
+    """FrameTransform parent->child (T = T_parent_child, 4x4 float64)."""
+    p = pose_message(T, f"{parent}->{child}")
+    msg = FrameTransform(parent_frame_id=parent, child_frame_id=child, translation=p.position, rotation=p.orientation)
     _stamp(msg, t_ns)
-    return msg.SerializeToString() + _EXACT_TAG + T.astype("<f8").tobytes()
+    return msg.SerializeToString()
+
+
+def encode_pose(frame_id: str, T: np.ndarray, t_ns: int) -> bytes:
+    """PoseInFrame: the pose T (4x4 float64) of a reading, expressed in ``frame_id``."""
+    msg = PoseInFrame(frame_id=frame_id, pose=pose_message(T, f"in {frame_id}"))
+    _stamp(msg, t_ns)
+    return msg.SerializeToString()
+
+
+def decode_pose(data: bytes, what: str = "PoseInFrame") -> tuple[str, np.ndarray]:
+    """(frame_id, T) of a PoseInFrame."""
+    msg = _parse(PoseInFrame, data, what)
+    return msg.frame_id, pose_matrix(msg.pose)
 
 
 def decode_transform(data: bytes, what: str = "FrameTransform") -> tuple[str, str, np.ndarray]:
-    """(parent, child, T_parent_child); bit-exact when the exact-matrix field is present."""
+    """(parent, child, T_parent_child); bit-exact when an earlier version's exact-matrix field is present."""
     msg = _parse(FrameTransform, data, what)
-    t, r = msg.translation, msg.rotation
-    T_std = make_pose(quat_to_matrix([r.x, r.y, r.z, r.w]), [t.x, t.y, t.z])
+    T_std = pose_matrix(Pose(position=msg.translation, orientation=msg.rotation))
     if len(data) >= _EXACT_LEN and data[-_EXACT_LEN:-128] == _EXACT_TAG:
         T = np.frombuffer(data[-128:], dtype="<f8").reshape(4, 4).astype(np.float64)
         if np.allclose(T, T_std, atol=1e-6):
@@ -204,3 +234,15 @@ def encode_joint_states(q: np.ndarray, t_ns: int) -> bytes:
 def decode_joint_states(data: bytes, what: str = "JointStates") -> np.ndarray:
     msg = _parse(JointStates, data, what)
     return np.array([j.position for j in msg.joints], dtype=np.float64)
+
+
+# --------------------------------------------------------------------------- logs
+
+_LOG_LEVELS = {"debug": Log.DEBUG, "info": Log.INFO, "warning": Log.WARNING, "error": Log.ERROR, "fatal": Log.FATAL}
+
+
+def encode_log(message: str, level: str, name: str, t_ns: int) -> bytes:
+    """foxglove.Log of one line (level debug / info / warning / error / fatal; anything else: unknown)."""
+    msg = Log(level=_LOG_LEVELS.get(level.lower(), Log.UNKNOWN), message=message, name=name)
+    _stamp(msg, t_ns)
+    return msg.SerializeToString()

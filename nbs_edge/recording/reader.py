@@ -30,7 +30,12 @@ from nbs_edge.recording.schemas import PROTOBUF_TYPES
 
 @dataclass(frozen=True)
 class RecordedMessage:
-    """One message as stored: raw bytes plus its channel's topic and schema."""
+    """One message as stored: raw bytes plus its channel's topic and schema.
+
+    ``log_time_ns`` is the host time on the monotonic clock the recording was made with (the file's
+    wall-clock log_time minus its clock offset), ``publish_time_ns`` the device time (= log_time_ns
+    when the device had no clock); ``file_log_time_ns`` / ``file_publish_time_ns`` are the stored values.
+    """
 
     topic: str
     schema_name: str
@@ -40,6 +45,8 @@ class RecordedMessage:
     sequence: int
     data: bytes
     channel_id: int = 0  # the channel id in the file
+    file_log_time_ns: int = 0
+    file_publish_time_ns: int = 0
 
     def decode(self) -> Any:
         """The protobuf message (Foxglove types) or the JSON object."""
@@ -102,6 +109,7 @@ class SessionReader:
             self._f.close()
             raise
         self.skip_corrupt = skip_corrupt
+        self.clock_offset_ns = _clock_offset(self.layout)
         self._cache: tuple[int, list[Message]] | None = None
         self._verified = not self.layout.indexed  # a scan has read (and CRC-checked) every chunk already
         self.partial_readings = 0  # readings skipped because corrupt chunks took some of their messages
@@ -181,7 +189,14 @@ class SessionReader:
 
     @property
     def time_span_ns(self) -> tuple[int, int]:
-        """(first, last) log time in ns; (0, 0) for an empty recording."""
+        """(first, last) log time in ns (monotonic host time, as messages give it); (0, 0) for an empty recording."""
+        if self.layout.start_ns == self.layout.end_ns == 0:
+            return (0, 0)
+        return (self.layout.start_ns - self.clock_offset_ns, self.layout.end_ns - self.clock_offset_ns)
+
+    @property
+    def wall_time_span_ns(self) -> tuple[int, int]:
+        """(first, last) log time as stored (wall-clock UTC ns for files of this version)."""
         return (self.layout.start_ns, self.layout.end_ns)
 
     @property
@@ -227,8 +242,8 @@ class SessionReader:
             wanted = {c for t in topics_ for c in by_topic.get(t, [])}
             if not wanted:
                 return
-        lo = -1 if start_ns is None else start_ns
-        hi = None if end_ns is None else end_ns
+        lo = -1 if start_ns is None else start_ns + self.clock_offset_ns
+        hi = None if end_ns is None else end_ns + self.clock_offset_ns
 
         def keep(m: Message) -> bool:
             return (wanted is None or m.channel_id in wanted) and m.log_time >= lo and (hi is None or m.log_time < hi)
@@ -259,8 +274,10 @@ class SessionReader:
         if ch is None:
             raise DataError(f"{self.path}: message on unknown channel {m.channel_id} at log time {m.log_time}")
         schema = self.layout.schemas.get(ch.schema_id)
-        return RecordedMessage(ch.topic, schema.name if schema else "", ch.message_encoding, m.log_time,
-                               m.publish_time, m.sequence, m.data, m.channel_id)
+        log = m.log_time - self.clock_offset_ns
+        pub = log if m.publish_time == m.log_time else m.publish_time
+        return RecordedMessage(ch.topic, schema.name if schema else "", ch.message_encoding, log, pub, m.sequence,
+                               m.data, m.channel_id, m.log_time, m.publish_time)
 
     def json_messages(self, topic: str) -> Iterator[tuple[int, dict[str, Any]]]:
         """(log_time_ns, object) of a JSON topic."""
@@ -276,11 +293,39 @@ class SessionReader:
         self.partial_readings += 1
 
     def poses(self, prefix: str = "", child: str | None = None) -> Iterator[PoseRecord]:
-        """Every FrameTransform on ``<prefix>/tf`` (optionally of one child frame), exact float64."""
+        """Every FrameTransform on ``<prefix>/tf`` (optionally of one child frame)."""
         for m in self.messages([topics.tf(prefix)]):
             parent, ch, T = codec.decode_transform(m.data, f"{self.path}: {m.topic} @ {m.log_time_ns}")
             if child is None or ch == child:
                 yield PoseRecord(parent, ch, T, m.log_time_ns, m.sequence)
+
+    def camera_poses(self, camera_id: str, prefix: str = "") -> Iterator[PoseRecord]:
+        """The poses the frames of a camera were taken at (``<prefix>/camera/<id>/pose``; files of earlier
+        versions: ``<prefix>/tf`` base -> camera)."""
+        yield from self._reading_poses(topics.camera_pose(camera_id, prefix), topics.tf(prefix),
+                                       topics.frame_id(camera_id, prefix))
+
+    def _reading_poses(self, pose_topic: str, tf_topic: str, fid: str) -> Iterator[PoseRecord]:
+        if self._pose_source(pose_topic, tf_topic) == pose_topic:
+            for m in self.messages([pose_topic]):
+                parent, T = codec.decode_pose(m.data, f"{self.path}: {m.topic} @ {m.log_time_ns}")
+                yield PoseRecord(parent, fid, T, m.log_time_ns, m.sequence)
+            return
+        for p in self.poses(child=fid, prefix=tf_topic[: -len(topics.TF)]):
+            if p.parent == topics.BASE_FRAME:
+                yield p
+
+    def _pose_source(self, pose_topic: str, tf_topic: str) -> str:
+        """The topic the reading poses are on: the pose topic, or /tf for files of earlier versions."""
+        return pose_topic if self.count(pose_topic) or not self.count(tf_topic) else tf_topic
+
+    def _pose_of(self, m: RecordedMessage, fid: str, what: str) -> np.ndarray | None:
+        """The reading pose a message carries: a PoseInFrame, or (files of earlier versions) a /tf
+        base -> ``fid`` transform; None for other /tf messages."""
+        if m.schema_name == "foxglove.PoseInFrame":
+            return codec.decode_pose(m.data, what)[1]
+        parent, child, T = codec.decode_transform(m.data, what)
+        return T if child == fid and parent == topics.BASE_FRAME else None
 
     def rgbd_frames(self, camera_id: str, prefix: str = "", start_ns: int | None = None,
                     end_ns: int | None = None) -> Iterator[RgbdFrame]:
@@ -288,15 +333,15 @@ class SessionReader:
         color_t = topics.camera_color(camera_id, prefix)
         depth_t = topics.camera_depth(camera_id, prefix)
         calib_t = topics.camera_calibration(camera_id, prefix)
-        tf_t = topics.tf(prefix)
+        pose_t = self._pose_source(topics.camera_pose(camera_id, prefix), topics.tf(prefix))
         fid = topics.frame_id(camera_id, prefix)
         self.require_topics([color_t, depth_t, calib_t])
         parts: dict[tuple[int, int], dict[str, Any]] = {}
-        for m in self.messages([color_t, depth_t, calib_t, tf_t], start_ns, end_ns):
+        for m in self.messages([color_t, depth_t, calib_t, pose_t], start_ns, end_ns):
             what = f"{self.path}: {m.topic} @ {m.log_time_ns}"
-            if m.topic == tf_t:
-                parent, child, T = codec.decode_transform(m.data, what)
-                if child == fid and parent == topics.BASE_FRAME:
+            if m.topic == pose_t:
+                T = self._pose_of(m, fid, what)
+                if T is not None:
                     parts.setdefault(m.key, {})["pose"] = T
                 continue
             slot = parts.setdefault(m.key, {})
@@ -331,20 +376,21 @@ class SessionReader:
         """ArmStates: joint_states joined with the /tf base-><arm>/tcp pose and /arm/<id>/status."""
         js_t, status_t = topics.arm_joint_states(arm_id), topics.arm_status(arm_id)
         tcp = topics.tcp_frame(arm_id)
-        self.require_topics([js_t, topics.TF])
+        pose_t = self._pose_source(topics.arm_tcp_pose(arm_id), topics.TF)
+        self.require_topics([js_t, pose_t])
         parts: dict[tuple[int, int], dict[str, Any]] = {}
-        for m in self.messages([js_t, status_t, topics.TF]):
+        for m in self.messages([js_t, status_t, pose_t]):
             what = f"{self.path}: {m.topic} @ {m.log_time_ns}"
-            if m.topic == topics.TF:
-                _, child, T = codec.decode_transform(m.data, what)
-                if child == tcp:
+            if m.topic == pose_t:
+                T = self._pose_of(m, tcp, what)
+                if T is not None:
                     parts.setdefault(m.key, {})["pose"] = T
             elif m.topic == status_t:
                 parts.setdefault(m.key, {})["status"] = m.decode()
             else:
                 slot = parts.pop(m.key, {})
                 if "pose" not in slot:
-                    self._partial(f"{what}: joint state without a /tf {tcp} pose (same log time and sequence)")
+                    self._partial(f"{what}: joint state without a {pose_t} pose (same log time and sequence)")
                     continue
                 status = slot.get("status", {})
                 try:
@@ -359,16 +405,16 @@ class SessionReader:
 
     def tactile_frames(self, sensor_id: str, prefix: str = "", start_ns: int | None = None,
                        end_ns: int | None = None) -> Iterator[TactileFrame]:
-        img_t, meta_t, tf_t = topics.tactile_image(sensor_id, prefix), topics.tactile_meta(sensor_id, prefix), \
-            topics.tf(prefix)
+        img_t, meta_t = topics.tactile_image(sensor_id, prefix), topics.tactile_meta(sensor_id, prefix)
+        pose_t = self._pose_source(topics.tactile_pose(sensor_id, prefix), topics.tf(prefix))
         fid = topics.frame_id(sensor_id, prefix)
         self.require_topics([img_t])
         parts: dict[tuple[int, int], dict[str, Any]] = {}
-        for m in self.messages([img_t, meta_t, tf_t], start_ns, end_ns):
+        for m in self.messages([img_t, meta_t, pose_t], start_ns, end_ns):
             what = f"{self.path}: {m.topic} @ {m.log_time_ns}"
-            if m.topic == tf_t:
-                _, child, T = codec.decode_transform(m.data, what)
-                if child == fid:
+            if m.topic == pose_t:
+                T = self._pose_of(m, fid, what)
+                if T is not None:
                     parts.setdefault(m.key, {})["pose"] = T
             elif m.topic == meta_t:
                 parts.setdefault(m.key, {})["meta"] = m.decode()
@@ -394,3 +440,14 @@ class SessionReader:
                 yield m.log_time_ns, codec.decode_compressed(m.data, what)[0]
             else:
                 yield m.log_time_ns, codec.decode_raw(m.data, what)[0]
+
+
+def _clock_offset(layout: Layout) -> int:
+    """wall - monotonic of the recording (its ``clock`` metadata record); 0 for files without one."""
+    for m in layout.metadata:
+        if m.name == "clock":
+            try:
+                return int(m.metadata.get("wall_minus_monotonic_ns", 0))
+            except ValueError:
+                return 0
+    return 0

@@ -69,8 +69,8 @@ def _copy(reader: SessionReader, tmp: Path, cfg: RecordingConfig) -> RecoverStat
                        for cid, ch in layout.channels.items()}
         count = 0
         for m in reader.messages():
-            writer.add_message(channel_ids[m.channel_id], log_time=m.log_time_ns, data=m.data,
-                               publish_time=m.publish_time_ns, sequence=m.sequence)
+            writer.add_message(channel_ids[m.channel_id], log_time=m.file_log_time_ns, data=m.data,
+                               publish_time=m.file_publish_time_ns, sequence=m.sequence)
             count += 1
         for meta in layout.metadata:
             writer.add_metadata(meta.name, dict(meta.metadata))

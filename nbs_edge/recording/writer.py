@@ -1,4 +1,15 @@
-"""SessionWriter: one MCAP file per session, readable in Foxglove, crash-safe to the last chunk."""
+"""SessionWriter: one MCAP file per session, readable in Foxglove, crash-safe to the last chunk.
+
+Every message written also goes to the optional live sink (:class:`~nbs_edge.recording.live.LiveSink`,
+a Foxglove WebSocket server): one code path, the same topics, schemas and bytes.
+
+Time: callers give host times on the monotonic clock (``t_host_ns``), as readings carry them. The
+file's ``log_time`` is wall-clock UTC: the monotonic time plus ``clock_offset_ns`` (wall - monotonic,
+taken once when the file is opened and stored in the ``clock`` metadata record), so Foxglove shows
+real dates while the order and spacing of the monotonic clock are kept exactly. The messages' own
+``timestamp`` fields keep the monotonic time; :class:`~nbs_edge.recording.reader.SessionReader` maps
+``log_time`` back to it.
+"""
 
 from __future__ import annotations
 
@@ -8,8 +19,9 @@ import math
 import os
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
@@ -20,7 +32,11 @@ from nbs_edge.hal.readings import ArmState, Provenance, RgbdFrame, TactileFrame
 from nbs_edge.recording import codec, topics
 from nbs_edge.recording.schemas import json_schema_data, protobuf_schema_data
 
+if TYPE_CHECKING:
+    from nbs_edge.recording.live import LiveSink
+
 PROFILE = "nbs-edge"
+CLOCK_METADATA = "clock"  # metadata record: wall_minus_monotonic_ns (log_time = monotonic time + it)
 _log = logging.getLogger(__name__)
 _MSG_OVERHEAD = 1 + 8 + 2 + 4 + 8 + 8  # opcode, length, channel id, sequence, log time, publish time
 
@@ -42,6 +58,11 @@ def _jsonable(obj: Any) -> Any:
     raise DataError(f"value of type {type(obj).__name__} cannot be recorded as JSON")
 
 
+# (parent, child, T_parent_child) edges of the TF tree that one arm state implies (the arm's links, the
+# TCP, the camera and the tactile sensor on it); set by whoever knows the kinematics (the supervisor)
+ArmTree = Callable[[ArmState], list[tuple[str, str, np.ndarray]]]
+
+
 def _times(p: Provenance) -> tuple[int, int]:
     """(log_time, publish_time): host arrival time and device time (host time when no device clock)."""
     return int(p.t_host_ns), int(p.t_device_ns if p.t_device_ns is not None else p.t_host_ns)
@@ -55,8 +76,10 @@ class SessionWriter:
     """
 
     def __init__(self, path: str | Path, cfg: RecordingConfig | None = None,
-                 metadata: dict[str, str] | None = None, overwrite: bool = True) -> None:
-        """Create (or, with ``overwrite``, truncate) ``path``; ``metadata`` goes into a 'session' record."""
+                 metadata: dict[str, str] | None = None, overwrite: bool = True,
+                 live: LiveSink | None = None) -> None:
+        """Create (or, with ``overwrite``, truncate) ``path``; ``metadata`` goes into a 'session' record;
+        every message also goes to ``live`` when given."""
         self.path = Path(path)
         self.cfg = cfg or RecordingConfig()
         if not overwrite and self.path.exists() and self.path.stat().st_size > 0:
@@ -66,7 +89,11 @@ class SessionWriter:
         self._mcap = Writer(self._file, chunk_size=self.cfg.chunk_size_bytes, compression=CompressionType.ZSTD)
         self._mcap.start(profile=PROFILE, library="nbs-edge")
         self._lock = threading.RLock()
+        self.live = live
+        self.arm_tree: ArmTree | None = None
+        self.clock_offset_ns = time.time_ns() - time.monotonic_ns()
         self._schemas: dict[tuple[str, str], int] = {}
+        self._schema_data: dict[tuple[str, str], bytes] = {}
         self._channels: dict[str, tuple[int, str]] = {}  # topic -> (channel id, schema name)
         self._pending = 0  # bytes in the open chunk (our count of the records MCAP buffers)
         self._pending_msgs = 0
@@ -75,6 +102,9 @@ class SessionWriter:
         self.messages_written = 0
         self.flushes = 0
         self.flush_error: OSError | None = None
+        self.write_metadata(CLOCK_METADATA, {"wall_minus_monotonic_ns": self.clock_offset_ns,
+                                             "log_time": "wall clock UTC ns = monotonic host time + "
+                                                         "wall_minus_monotonic_ns"})
         if metadata:
             self.write_metadata("session", metadata)
         self._stop = threading.Event()
@@ -155,9 +185,16 @@ class SessionWriter:
         key = (schema_name, schema_encoding)
         if schema_data is not None:
             self._schemas[key] = self._mcap.register_schema(schema_name, schema_encoding, schema_data)
+            self._schema_data[key] = schema_data
         channel_id = self._mcap.register_channel(topic, encoding, self._schemas[key])
         self._channels[topic] = (channel_id, schema_name)
+        if self.live is not None:
+            self.live.advertise(topic, schema_name, schema_encoding, encoding, self._schema_data[key])
         return channel_id
+
+    def file_time(self, t_ns: int) -> int:
+        """The file's log_time (wall clock) of a monotonic host time."""
+        return int(t_ns) + self.clock_offset_ns
 
     def _write(self, topic: str, schema_name: str, data: bytes, log_time: int, publish_time: int,
                seq: int = 0, encoding: str = "protobuf", json_schema: dict[str, Any] | None = None) -> None:
@@ -175,8 +212,12 @@ class SessionWriter:
             if self._pending_msgs and self._pending + reg_size + size > self.cfg.chunk_size_bytes:
                 self._flush_locked()  # keep every chunk within chunk_size_bytes
             channel_id = known[0] if known else self._register(topic, schema_name, encoding, schema_data)
-            self._mcap.add_message(channel_id, log_time=log_time, data=data, publish_time=publish_time,
+            file_log = self.file_time(log_time)
+            file_pub = file_log if publish_time == log_time else int(publish_time)  # a device clock: as it is
+            self._mcap.add_message(channel_id, log_time=file_log, data=data, publish_time=file_pub,
                                    sequence=seq & 0xFFFFFFFF)
+            if self.live is not None:
+                self.live.publish(topic, data, file_log)
             self._pending += reg_size + size
             self._pending_msgs += 1
             self.messages_written += 1
@@ -199,7 +240,8 @@ class SessionWriter:
                 self._write(topic, schema_name, data, log, pub, seq, encoding)
 
     def write_rgbd(self, frame: RgbdFrame, camera_id: str | None = None, prefix: str = "") -> None:
-        """Pose (``/tf`` base->camera when T_base_camera is set), calibration, depth and colour of one frame.
+        """Pose (``<prefix>/camera/<id>/pose`` when T_base_camera is set), calibration, depth and colour of one
+        frame; a ground-truth frame (``prefix``) also puts its pose on ``<prefix>/tf`` (base -> ``gt/<id>``).
 
         All share log_time = t_host_ns and sequence = provenance.seq: that pairs them on reading. Everything
         is encoded before anything is written, so a bad frame leaves nothing behind.
@@ -209,8 +251,7 @@ class SessionWriter:
         log, pub = _times(frame.provenance)
         items = []
         if frame.T_base_camera is not None:
-            items.append((topics.tf(prefix), "foxglove.FrameTransform",
-                          codec.encode_transform(topics.BASE_FRAME, fid, frame.T_base_camera, log), "protobuf"))
+            items += self._pose_items(topics.camera_pose(cam, prefix), fid, frame.T_base_camera, log, prefix)
         items += [
             (topics.camera_calibration(cam, prefix), "foxglove.CameraCalibration",
              codec.encode_calibration(frame.intrinsics, fid, log), "protobuf"),
@@ -221,28 +262,42 @@ class SessionWriter:
         ]
         self._write_group(items, log, pub, frame.provenance.seq)
 
+    @staticmethod
+    def _pose_items(topic: str, fid: str, T: np.ndarray, log: int, prefix: str) -> list[tuple[str, str, bytes, str]]:
+        """The reading's pose as PoseInFrame; ground truth (a prefix) also as a TF edge from the base."""
+        items = [(topic, "foxglove.PoseInFrame", codec.encode_pose(topics.BASE_FRAME, T, log), "protobuf")]
+        if prefix:
+            items.append((topics.tf(prefix), "foxglove.FrameTransform",
+                          codec.encode_transform(topics.BASE_FRAME, fid, T, log), "protobuf"))
+        return items
+
     def write_arm_state(self, state: ArmState, arm_id: str | None = None) -> None:
-        """``/tf`` base-><arm>/tcp, ``/arm/<id>/status`` (mode, faults) and ``/arm/<id>/joint_states``."""
+        """``/arm/<id>/tcp_pose`` (the measured TCP pose), ``/arm/<id>/status`` (mode, faults),
+        ``/arm/<id>/joint_states``, and on ``/tf`` the tree edges :attr:`arm_tree` derives from the state
+        (else base -> ``<arm>/tcp``)."""
         arm = arm_id or state.provenance.device_id
         log, pub = _times(state.provenance)
         status = {"mode": str(state.mode), "faults": list(state.faults), "device_id": state.provenance.device_id}
+        edges = self.arm_tree(state) if self.arm_tree is not None else [
+            (topics.BASE_FRAME, topics.tcp_frame(arm), state.T_base_tcp)]
         self._write_group([
-            (topics.TF, "foxglove.FrameTransform",
-             codec.encode_transform(topics.BASE_FRAME, topics.tcp_frame(arm), state.T_base_tcp, log), "protobuf"),
+            (topics.arm_tcp_pose(arm), "foxglove.PoseInFrame",
+             codec.encode_pose(topics.BASE_FRAME, state.T_base_tcp, log), "protobuf"),
             (topics.arm_status(arm), "nbs.ArmStatus", _json_bytes(topics.arm_status(arm), status), "json"),
             (topics.arm_joint_states(arm), "foxglove.JointStates",
              codec.encode_joint_states(state.joint_positions, log), "protobuf"),
+            *[(topics.TF, "foxglove.FrameTransform", codec.encode_transform(parent, child, T, log), "protobuf")
+              for parent, child, T in edges],
         ], log, pub, state.provenance.seq)
 
     def write_tactile(self, frame: TactileFrame, sensor_id: str | None = None, prefix: str = "") -> None:
-        """Optional ``/tf`` pose, ``/tactile/<id>/meta`` (calibration id, fisheye model), PNG image."""
+        """Optional pose (``/tactile/<id>/pose``), ``/tactile/<id>/meta`` (calibration id, fisheye model), PNG image."""
         sid = sensor_id or frame.provenance.device_id
         fid = topics.frame_id(sid, prefix)
         log, pub = _times(frame.provenance)
         items = []
         if frame.T_base_sensor is not None:
-            items.append((topics.tf(prefix), "foxglove.FrameTransform",
-                          codec.encode_transform(topics.BASE_FRAME, fid, frame.T_base_sensor, log), "protobuf"))
+            items += self._pose_items(topics.tactile_pose(sid, prefix), fid, frame.T_base_sensor, log, prefix)
         meta = {"calibration_id": frame.calibration_id, "device_id": frame.provenance.device_id,
                 "camera": None if frame.camera is None else _fisheye_dict(frame.camera)}
         items += [
@@ -271,12 +326,31 @@ class SessionWriter:
         """Shorthand for an ``/events`` message (nbs.Event)."""
         self.write_json(topics.EVENTS, {"kind": kind, "message": message, "level": level, "data": data}, t_ns)
 
-    def write_metadata(self, name: str, data: dict[str, str]) -> None:
+    def write_log(self, message: str, level: str = "info", name: str = "nbs-edge", t_ns: int | None = None) -> None:
+        """A ``/log`` message (foxglove.Log: the Log panel); level debug/info/warning/error/fatal."""
+        t = time.monotonic_ns() if t_ns is None else int(t_ns)
+        self._write(topics.LOG, "foxglove.Log", codec.encode_log(message, level, name, t), t, t)
+
+    def write_message(self, topic: str, schema_name: str, data: bytes, t_ns: int | None = None) -> None:
+        """An already encoded Foxglove protobuf message (PointCloud, SceneUpdate, ... of :mod:`.scene`)."""
+        t = time.monotonic_ns() if t_ns is None else int(t_ns)
+        self._write(topic, schema_name, data, t, t)
+
+    def write_metadata(self, name: str, data: dict[str, Any]) -> None:
         """An MCAP metadata record (e.g. the effective config as TOML), outside the chunks."""
         with self._lock:
             if self._closed:
                 raise DataError(f"{self.path}: writer is closed")
             self._mcap.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
+    def write_attachment(self, name: str, media_type: str, data: bytes, t_ns: int | None = None) -> None:
+        """An MCAP attachment (the final model as PLY, the arm's URDF), outside the chunks."""
+        t = self.file_time(time.monotonic_ns() if t_ns is None else t_ns)
+        with self._lock:
+            if self._closed:
+                raise DataError(f"{self.path}: writer is closed")
+            self._mcap.add_attachment(create_time=time.time_ns(), log_time=t, name=name, media_type=media_type,
+                                      data=data)
 
 
 def _json_bytes(topic: str, obj: Any) -> bytes:

@@ -54,7 +54,7 @@ def test_a_message_larger_than_the_bound_gets_its_own_chunk(tmp_path):
         w.write_image("/camera/camera0/aligned_depth", big, 2)
         w.write_json("/events", {"kind": "after"}, 3)
     per_chunk = [[r for r in breakup_chunk(c) if isinstance(r, Message)] for c in _chunks(tmp_path / "o.mcap")]
-    assert [[m.log_time for m in msgs] for msgs in per_chunk] == [[1], [2], [3]]
+    assert [[m.log_time - w.clock_offset_ns for m in msgs] for msgs in per_chunk] == [[1], [2], [3]]
     with SessionReader(tmp_path / "o.mcap") as r:
         (_, back), = r.images("/camera/camera0/aligned_depth")
     assert np.array_equal(back, big)

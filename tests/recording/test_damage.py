@@ -60,7 +60,7 @@ def _damages(data: bytes) -> list[tuple[str, int, int, bytes]]:
 
 
 def _key(m) -> tuple:
-    return (m.topic, m.log_time_ns, m.publish_time_ns, m.sequence, m.data)
+    return (m.topic, m.file_log_time_ns, m.file_publish_time_ns, m.sequence, m.data)  # as stored
 
 
 @pytest.mark.parametrize("kind", ["ours", *CHUNKED])

@@ -1,9 +1,10 @@
 """What Foxglove needs: self-describing protobuf schemas, the well-known schema names and encodings,
-log_time = host time and publish_time = device time."""
+log_time = wall-clock host time, the message's own timestamp = monotonic host time, publish_time = device time."""
 
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 from mcap.reader import make_reader
@@ -17,14 +18,17 @@ def test_a_generic_protobuf_reader_decodes_every_message(session):
     decoded: dict[str, list] = {}
     with open(session.path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        offset = int(next(m for m in reader.iter_metadata() if m.name == "clock").metadata["wall_minus_monotonic_ns"])
         for schema, channel, message, proto in reader.iter_decoded_messages(
                 topics=["/camera/camera0/color", "/camera/camera0/depth", "/camera/camera0/calibration", "/tf",
-                        "/arm/arm0/joint_states"]):
+                        "/camera/camera0/pose", "/arm/arm0/joint_states"]):
             assert schema.encoding == "protobuf" and channel.message_encoding == "protobuf"
             decoded.setdefault(channel.topic, []).append((message, proto))
     msg, color = decoded["/camera/camera0/color"][0]
     assert color.format == "png" and color.frame_id == "camera0"
-    assert color.timestamp.ToNanoseconds() == msg.log_time == session.frames[0].provenance.t_host_ns
+    assert color.timestamp.ToNanoseconds() == session.frames[0].provenance.t_host_ns  # monotonic, as read
+    assert msg.log_time == session.frames[0].provenance.t_host_ns + offset  # wall clock
+    assert msg.log_time > time.time_ns() - time.monotonic_ns()  # after this machine booted, not 1970
     assert msg.publish_time == session.frames[0].provenance.t_device_ns
     _, depth = decoded["/camera/camera0/depth"][0]
     assert depth.encoding == "16UC1" and depth.step == 2 * depth.width
@@ -34,14 +38,14 @@ def test_a_generic_protobuf_reader_decodes_every_message(session):
     assert list(calib.K) == session.frames[0].intrinsics.K.ravel().tolist()
     assert calib.distortion_model == "plumb_bob" and len(calib.P) == 12
     tfs = [p for _, p in decoded["/tf"]]
-    cam_tf = next(p for p in tfs if p.child_frame_id == "camera0")
+    _, cam_pose = decoded["/camera/camera0/pose"][0]
     T = session.frames[0].T_base_camera
-    assert cam_tf.parent_frame_id == "base"
-    assert np.allclose([cam_tf.translation.x, cam_tf.translation.y, cam_tf.translation.z], T[:3, 3])
+    assert cam_pose.frame_id == "base"
+    p, o = cam_pose.pose.position, cam_pose.pose.orientation
+    assert np.allclose([p.x, p.y, p.z], T[:3, 3])
     q = matrix_to_quat(T[:3, :3])
-    assert np.allclose(np.abs(np.dot([cam_tf.rotation.x, cam_tf.rotation.y, cam_tf.rotation.z, cam_tf.rotation.w],
-                                     q)), 1.0)
-    assert {p.child_frame_id for p in tfs} == {"camera0", "arm0/tcp", "tactile0"}
+    assert np.allclose(np.abs(np.dot([o.x, o.y, o.z, o.w], q)), 1.0)
+    assert {(p.parent_frame_id, p.child_frame_id) for p in tfs} == {("base", "arm0/tcp")}  # no arm tree set here
     _, joints = decoded["/arm/arm0/joint_states"][0]
     assert [j.name for j in joints.joints] == [f"joint_{i}" for i in range(1, 8)]
     assert [j.position for j in joints.joints] == session.arm_states[0].joint_positions.tolist()

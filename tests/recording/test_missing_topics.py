@@ -12,7 +12,7 @@ from tests.recording.session_builder import build_session
 def test_require_topics_lists_every_missing_one(tmp_path):
     s = build_session(tmp_path / "s.mcap", n_views=2, arm=False, tactile=False)
     with SessionReader(s.path) as r:
-        r.require_topics(["/camera/camera0/color", "/tf"])
+        r.require_topics(["/camera/camera0/color", "/camera/camera0/pose"])
         with pytest.raises(MissingTopicsError) as info:
             r.require_topics(["/camera/camera0/color", "/arm/arm0/joint_states", "/tactile/tactile0/image"])
         assert info.value.missing == ["/arm/arm0/joint_states", "/tactile/tactile0/image"]

@@ -20,11 +20,12 @@ def test_info_lists_topics_counts_span_and_schemas(tmp_path):
     assert set(lines) >= {"/camera/camera0/color", "/camera/camera0/depth", "/tf", "/arm/arm0/joint_states",
                           "/events", "/tactile/tactile0/image"}
     assert lines["/camera/camera0/color"].split("│")[4].strip() == "4"
-    assert lines["/tf"].split("│")[4].strip() == "12"
+    assert lines["/tf"].split("│")[4].strip() == "4"  # base -> arm0/tcp of each arm state
+    assert lines["/camera/camera0/pose"].split("│")[4].strip() == "4"
     assert "foxglove.CompressedImage" in lines["/camera/camera0/color"]
     assert "status: complete" in res.output and "0.300 s" in res.output
     assert "nbs.Event (jsonschema)" in res.output
-    assert "metadata" not in res.output  # this session has no metadata records
+    assert "metadata: clock (2 keys)" in res.output  # only the writer's clock record
 
 
 def test_info_reports_truncation_and_recover_fixes_it(tmp_path):

@@ -1,4 +1,4 @@
-"""Write a session, read it back: bit-exact PNG colour, depth to the mm, exact poses, JSON events."""
+"""Write a session, read it back: bit-exact PNG colour, depth to the mm, poses to 1e-12, JSON events."""
 
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ def test_rgbd_frames_round_trip_bit_exact(session):
     for want, frame in zip(session.frames, got, strict=True):
         assert np.array_equal(frame.color, want.color)  # PNG is lossless
         assert frame.depth.dtype == np.float32 and np.array_equal(frame.depth, want.depth)  # whole mm
-        assert np.array_equal(frame.T_base_camera, want.T_base_camera)  # bit-exact float64
+        assert np.allclose(frame.T_base_camera, want.T_base_camera, rtol=0, atol=1e-12)  # float64 quaternion
         assert frame.intrinsics == want.intrinsics
         assert frame.provenance == want.provenance
 
@@ -76,11 +76,11 @@ def test_arm_states_tactile_and_events_round_trip(session):
     assert len(arms) == len(session.arm_states)
     for want, got in zip(session.arm_states, arms, strict=True):
         assert np.array_equal(got.joint_positions, want.joint_positions)
-        assert np.array_equal(got.T_base_tcp, want.T_base_tcp)
+        assert np.allclose(got.T_base_tcp, want.T_base_tcp, rtol=0, atol=1e-12)
         assert got.mode == want.mode and got.faults == want.faults and got.provenance == want.provenance
     for want, got in zip(session.tactile, tact, strict=True):
         assert np.array_equal(got.image, want.image) and got.calibration_id == want.calibration_id
-        assert got.camera == want.camera and np.array_equal(got.T_base_sensor, want.T_base_sensor)
+        assert got.camera == want.camera and np.allclose(got.T_base_sensor, want.T_base_sensor, rtol=0, atol=1e-12)
     assert events == session.events
 
 
@@ -97,7 +97,7 @@ def test_arm_faults_and_poses_with_arbitrary_rotations(tmp_path):
         (arm,) = r.arm_states("arm1")
         assert r.count("/gt/tf") == 20 and r.count("/tf") == 1
     assert [p.child for p in poses] == [f"thing{i}" for i in range(20)]
-    assert all(np.array_equal(p.T, T) for p, T in zip(poses, Ts, strict=True))
+    assert all(np.allclose(p.T, T, rtol=0, atol=1e-12) for p, T in zip(poses, Ts, strict=True))
     assert arm.mode == ArmMode.FAULT and arm.faults == ("overcurrent", "joint_3") and arm.in_fault
     assert arm.provenance.t_device_ns is None  # no device clock recorded
 
@@ -136,11 +136,11 @@ def test_ground_truth_frames_use_their_own_topics_and_frame_ids(tmp_path):
         w.write_rgbd(make_frame(rng, 0, T, 50), "camera0", prefix="/gt")
     with SessionReader(tmp_path / "g.mcap") as r:
         assert r.topics() == ["/gt/camera/camera0/calibration", "/gt/camera/camera0/color",
-                              "/gt/camera/camera0/depth", "/gt/tf"]
+                              "/gt/camera/camera0/depth", "/gt/camera/camera0/pose", "/gt/tf"]
         (pose,) = r.poses(prefix="/gt")
         (frame,) = r.rgbd_frames("camera0", prefix="/gt")
     assert pose.child == "gt/camera0" and pose.parent == "base"
-    assert np.array_equal(frame.T_base_camera, T)
+    assert np.allclose(frame.T_base_camera, T, rtol=0, atol=1e-12)
 
 
 def test_summary_topics_counts_span_schemas_and_metadata(tmp_path):
@@ -151,14 +151,17 @@ def test_summary_topics_counts_span_schemas_and_metadata(tmp_path):
         with pytest.raises(DataError, match="already carries"):
             w.write_json("/metrics", {"x": 1}, 6, "nbs.Other")
     with SessionReader(s.path) as r:
-        counts = {t.topic: t.count for t in r.topic_info()}  # /tf: arm tcp, camera, tactile per view
-        assert counts["/camera/camera0/color"] == 3 and counts["/tf"] == 9 and counts["/events"] == 3
+        counts = {t.topic: t.count for t in r.topic_info()}  # /tf: the arm's tcp per view; the readings' own poses
+        assert counts["/camera/camera0/color"] == 3 and counts["/tf"] == 3 and counts["/events"] == 3
+        assert counts["/camera/camera0/pose"] == 3 and counts["/tactile/tactile0/pose"] == 3
+        assert counts["/arm/arm0/tcp_pose"] == 3
         first = min(f.provenance.t_host_ns for f in s.frames) - 1000  # the arm state comes first
         last = max(f.provenance.t_host_ns for f in s.frames) + 10_000  # the event comes last
         assert r.time_span_ns == (first, last)
         assert r.schemas["foxglove.CompressedImage"] == "protobuf" and r.schemas["nbs.Event"] == "jsonschema"
     with SessionReader(tmp_path / "m.mcap") as r:
-        assert r.metadata() == {"session": {"config": "a = 1"}}
+        assert r.metadata() == {"session": {"config": "a = 1"}, "clock": {
+            "wall_minus_monotonic_ns": str(w.clock_offset_ns), "log_time": r.metadata()["clock"]["log_time"]}}
         ((_, obj),) = r.json_messages("/metrics")
     assert obj == {"step": 1, "loss": "NaN", "psnr": 20.5, "hist": [0, 1, 2]}
 
@@ -186,7 +189,7 @@ def test_a_bad_frame_writes_nothing(tmp_path):
             w.write_rgbd(bad)
         w.write_rgbd(good)
     with SessionReader(tmp_path / "b.mcap") as r:
-        assert r.count("/tf") == 1 and r.count("/camera/camera0/calibration") == 1
+        assert r.count("/camera/camera0/pose") == 1 and r.count("/camera/camera0/calibration") == 1
 
 
 @pytest.mark.parametrize("truncate", [False, True])
@@ -211,3 +214,39 @@ def test_messages_come_in_log_time_order_across_chunks(tmp_path, truncate):
         assert got == sorted(times.tolist())
     assert window == [t for t in got if 50_000 <= t < 90_000]
     assert events[0]["kind"] == "tick" and events[0]["message"] == f"t={got[0]}" and events[0]["data"]["pad"]
+
+
+def test_files_of_earlier_versions_read_as_before(tmp_path):
+    """Before the clock record and the pose topics: monotonic log_time, poses on /tf with the exact-matrix field."""
+    from mcap.writer import Writer
+
+    from nbs_edge.recording import codec
+    from nbs_edge.recording.schemas import protobuf_schema_data
+
+    rng = np.random.default_rng(9)
+    T = look_at(rng.normal(size=3) * 2, rng.normal(size=3), up=(0.2, 0.1, 1.0))
+    frame = make_frame(rng, 0, T, 77)
+    t = frame.provenance.t_host_ns
+    exact = codec._EXACT_TAG + T.astype("<f8").tobytes()  # what earlier versions appended to a FrameTransform
+    with open(tmp_path / "old.mcap", "wb") as f:
+        w = Writer(f)
+        w.start()
+        chans = {}
+        for topic, schema in (("/tf", "foxglove.FrameTransform"), ("/camera/camera0/calibration",
+                              "foxglove.CameraCalibration"), ("/camera/camera0/depth", "foxglove.RawImage"),
+                              ("/camera/camera0/color", "foxglove.CompressedImage")):
+            sid = w.register_schema(schema, "protobuf", protobuf_schema_data(schema))
+            chans[topic] = w.register_channel(topic, "protobuf", sid)
+        for topic, data in (("/tf", codec.encode_transform("base", "camera0", T, t) + exact),
+                            ("/camera/camera0/calibration", codec.encode_calibration(frame.intrinsics, "camera0", t)),
+                            ("/camera/camera0/depth", codec.encode_depth(frame.depth, "16UC1", "camera0", t)),
+                            ("/camera/camera0/color", codec.encode_color(frame.color, "png", 90, "camera0", t))):
+            w.add_message(chans[topic], log_time=t, data=data, publish_time=frame.provenance.t_device_ns or t,
+                          sequence=frame.provenance.seq)
+        w.finish()
+    with SessionReader(tmp_path / "old.mcap") as r:
+        assert r.clock_offset_ns == 0
+        (back,) = r.rgbd_frames("camera0")
+        (pose,) = r.camera_poses("camera0")
+    assert np.array_equal(back.T_base_camera, T) and np.array_equal(pose.T, T)  # the exact field, bit-exact
+    assert back.provenance == frame.provenance

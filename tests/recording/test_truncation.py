@@ -58,7 +58,8 @@ def test_cut_at_many_offsets_recovers_every_complete_chunk(chunked, tmp_path):
             assert not r.complete, cut
             assert r.recovered == len(want), cut
             assert r.lost_bytes == cut - r.layout.valid_until
-            got = sorted((m.log_time_ns, m.data) for m in r.messages())
+            got = sorted((m.file_log_time_ns, m.data) for m in r.messages())
+            assert r.clock_offset_ns > 0 or not want, cut  # the clock record comes before every chunk
         assert got == sorted((t, d) for _, t, d in want), cut
 
 
@@ -80,7 +81,7 @@ def test_recover_writes_a_file_the_indexed_reader_opens(chunked, tmp_path):
     assert len(frames) >= 1
     for frame in frames:
         orig = s.frames[frame.provenance.seq]
-        assert np.array_equal(frame.color, orig.color) and np.array_equal(frame.T_base_camera, orig.T_base_camera)
+        assert np.array_equal(frame.color, orig.color) and np.allclose(frame.T_base_camera, orig.T_base_camera, rtol=0, atol=1e-12)
     recover(tmp_path / "fixed.mcap", tmp_path / "again.mcap")  # a finished file copies unchanged
     assert _raw(tmp_path / "again.mcap") == _raw(tmp_path / "fixed.mcap")
 

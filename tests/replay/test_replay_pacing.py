@@ -30,7 +30,7 @@ def test_camera_paced_by_recorded_times_and_speed(capture, speed):
     assert 0.8 * want < np.median(gaps) < 1.25 * want  # loose: the CI machine is shared
     assert abs((host[-1] - host[0]) - 5 * want) < 0.3 * 5 * want + 0.03
     for f, want_f in zip(frames, capture.frames, strict=True):
-        assert np.array_equal(f.color, want_f.color) and np.array_equal(f.T_base_camera, want_f.T_base_camera)
+        assert np.array_equal(f.color, want_f.color) and np.allclose(f.T_base_camera, want_f.T_base_camera, rtol=0, atol=1e-12)
 
 
 def test_as_fast_as_possible_delivers_every_frame_in_order_then_loops(capture):

@@ -44,7 +44,7 @@ def test_camera_serves_the_frame_recorded_at_the_arm_pose(capture):
             for i in (4, 1, 5, 1):
                 nudge = make_pose(axis_angle_to_matrix([0.0, 0.02, 0.0]), [0.004, -0.003, 0.002])
                 state = await arm.move_to_pose(compose(capture.arm_states[i].T_base_tcp, nudge), timeout=2.0)
-                assert np.array_equal(state.T_base_tcp, capture.arm_states[i].T_base_tcp)
+                assert np.allclose(state.T_base_tcp, capture.arm_states[i].T_base_tcp, rtol=0, atol=1e-12)
                 assert np.array_equal(state.joint_positions, capture.arm_states[i].joint_positions)
                 f1, f2 = await cam.read(timeout=1.0), await cam.read(timeout=1.0)  # held until the next move
                 served.append((f1, f2))
@@ -54,7 +54,7 @@ def test_camera_serves_the_frame_recorded_at_the_arm_pose(capture):
         for f in (f1, f2):
             assert np.array_equal(f.color, capture.frames[i].color)
             assert np.array_equal(f.depth, capture.frames[i].depth)
-            assert np.array_equal(f.T_base_camera, capture.frames[i].T_base_camera)
+            assert np.allclose(f.T_base_camera, capture.frames[i].T_base_camera, rtol=0, atol=1e-12)
         assert f2.provenance.seq > f1.provenance.seq
 
 
@@ -67,7 +67,7 @@ def test_move_outside_the_tolerance_is_a_clear_error(capture):
                 await arm.move_to_pose(target, timeout=1.0)
             target[0, 3] -= 0.008  # 7 mm away: fine
             state = await arm.move_to_pose(target, timeout=1.0)
-            assert np.array_equal(state.T_base_tcp, capture.arm_states[2].T_base_tcp)
+            assert np.allclose(state.T_base_tcp, capture.arm_states[2].T_base_tcp, rtol=0, atol=1e-12)
 
     run(scenario())
 
