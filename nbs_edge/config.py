@@ -527,6 +527,8 @@ class SupervisorConfig(Section):
     health_period_s: float = Field(1.0, gt=0)
     shutdown_timeout_s: float = Field(10.0, gt=0, description="bounded time for SIGTERM cleanup")
     heldout_views: int = Field(8, ge=0, le=10_000, description="twins only: held-out views, never trained on (<= 1e4)")
+    eval_every: int = Field(250, ge=0, description="held-out PSNR during training every this many steps (0: off)")
+    eval_views: int = Field(2, ge=0, description="... on this many of the held-out views (cheap)")
     out_dir: str = Field("runs", description="sessions are written under this folder")
     pose_check: PoseCheckConfig = Field(default_factory=PoseCheckConfig)
 
@@ -540,6 +542,24 @@ class RecordingConfig(Section):
     free_space_margin_mb: float = Field(256.0, ge=0, le=1e7, description="before a run starts, the free disk must "
                                         "hold the session's estimated size plus this margin (MiB, <= 1e7)")
     low_space: Literal["refuse", "warn"] = Field("refuse", description="below that: refuse to start, or only warn")
+    metrics_every: int = Field(10, ge=0, description="training metrics on /metrics every this many steps (0: off)")
+    splat_every: int = Field(100, ge=0, description="the Gaussians on /splat (and the live viewer) every this many "
+                             "steps (0: only at the end)")
+
+
+class LiveConfig(Section):
+    """The live view (``nbs-edge run --live``): a Foxglove WebSocket server streaming what the session
+    records, and the browser splat viewer (viser). Both need the ``[live]`` extra."""
+
+    enabled: bool = Field(False, description="serve the live view during the run")
+    host: str = Field("127.0.0.1", description="address both servers bind (0.0.0.0: every interface)")
+    port: int = Field(8765, ge=0, lt=65536, description="Foxglove WebSocket port (0: any free port)")
+    viewer: bool = Field(True, description="also serve the browser splat viewer")
+    viewer_port: int = Field(8080, ge=0, lt=65536, description="browser viewer port (0: any free port)")
+    queue_messages: int = Field(256, gt=0, description="messages waiting for the sender thread at most; then the "
+                                "oldest is dropped")
+    client_backlog: int = Field(256, gt=0, description="messages buffered per client; a client that does not "
+                                "read loses its oldest")
 
 
 class TouchConfig(Section):
@@ -618,6 +638,7 @@ class NbsConfig(Section):
     planning: PlanningConfig = Field(default_factory=PlanningConfig)
     supervisor: SupervisorConfig = Field(default_factory=SupervisorConfig)
     recording: RecordingConfig = Field(default_factory=RecordingConfig)
+    live: LiveConfig = Field(default_factory=LiveConfig)
     touch: TouchConfig = Field(default_factory=TouchConfig)
 
 

@@ -7,13 +7,15 @@ One ``vertex`` element, binary little-endian, all ``float`` (float32) properties
 
 ``f_rest`` is channel-major as in 3DGS (``f_rest[c * (K-1) + k]`` = band coefficient k of colour c),
 ``opacity`` is the logit, ``scale_*`` the log scales, ``rot_*`` the quaternion (w, x, y, z), normals 0.
-Extra channels (object-mask logits) are additional properties that viewers ignore.
-The round trip is bit-exact.
+Extra channels (object-mask logits) are additional properties that viewers ignore. ``comment``
+header lines (the frame the positions are in) are written before the element and skipped on reading.
+The round trip is bit-exact (at the degree written: a lower ``sh_degree`` drops the higher bands).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -32,28 +34,34 @@ def property_names(sh_degree: int, extra_channels: int) -> list[str]:
             + [f"extra_{i}" for i in range(extra_channels)])
 
 
-def header(num: int, names: list[str]) -> bytes:
-    lines = ["ply", "format binary_little_endian 1.0", f"element vertex {num}"]
+def header(num: int, names: list[str], comments: Sequence[str] = ()) -> bytes:
+    lines = ["ply", "format binary_little_endian 1.0", *(f"comment {c}" for c in comments), f"element vertex {num}"]
     lines += [f"property float {n}" for n in names]
     lines.append("end_header")
     return ("\n".join(lines) + "\n").encode("ascii")
 
 
-def save_ply(model: Gaussians, path: str | Path) -> Path:
-    """Write ``model`` to ``path`` (parents created); returns the path."""
+def save_ply(model: Gaussians, path: str | Path, sh_degree: int | None = None, comments: Sequence[str] = ()) -> Path:
+    """Write ``model`` to ``path`` (parents created) with SH bands up to ``sh_degree`` (default: all of the
+    model's; give the degree trained so far so untrained bands are not shipped) and header ``comments``."""
     path = Path(path)
+    degree = model.sh_degree if sh_degree is None else int(sh_degree)
+    if not 0 <= degree <= model.sh_degree:
+        raise DataError(f"PLY {path}: SH degree {degree} outside 0..{model.sh_degree} (the model's)")
+    if any("\n" in c or "\r" in c for c in comments):
+        raise DataError(f"PLY {path}: a header comment must be one line")
     n, e = model.num_gaussians, model.num_extras
-    names = property_names(model.sh_degree, e)
+    names = property_names(degree, e)
     p = {k: v.detach().cpu().float().numpy() for k, v in model.params.items()}
-    k = (model.sh_degree + 1) ** 2
+    k = (degree + 1) ** 2
     cols = [p["means"], np.zeros((n, 3), np.float32), p["sh0"].reshape(n, 3),
-            p["shN"].transpose(0, 2, 1).reshape(n, 3 * (k - 1)), p["opacities"].reshape(n, 1),
+            p["shN"][:, : k - 1].transpose(0, 2, 1).reshape(n, 3 * (k - 1)), p["opacities"].reshape(n, 1),
             p["scales"], p["quats"], p["extras"].reshape(n, e)]
     data = np.concatenate(cols, axis=1).astype("<f4")
     assert data.shape[1] == len(names)
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "wb") as f:
-        f.write(header(n, names))
+        f.write(header(n, names, comments))
         f.write(np.ascontiguousarray(data).tobytes())
     return path
 

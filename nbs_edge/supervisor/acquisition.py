@@ -32,6 +32,7 @@ from nbs_edge.supervisor.pose_check import checked_camera_pose
 from nbs_edge.supervisor.session import record_view
 from nbs_edge.supervisor.state import RunState
 from nbs_edge.supervisor.views import process_frame, raster_camera, training_view
+from nbs_edge.supervisor.visuals import RoundRecord, publish_round
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,6 +62,7 @@ class Acquisition:
                                           pool=run.rig.truth.candidate_pool())
         self.selector = ViewSelector(cfg.fisher, seed=cfg.scene.seed)
         self.T_tcp_camera = np.asarray(cfg.hand_eye.T_tcp_camera, dtype=np.float64)
+        self.rounds: list[RoundRecord] = []  # this process's selection rounds (scores, the one taken), for the report
 
     # ------------------------------------------------------------------ one view
 
@@ -175,6 +177,7 @@ class Acquisition:
             run.events.emit(Event("failure", "acquisition", f"round {k} skipped: {exc}"))
             return
         self.candidates.mark_taken(outcome.ranked[used])
+        publish_round(run, self.rounds, k, outcome, outcome.ranked[used], got.view)
         await self.record(got, run.thread.step, "nbv")
         view = got.view
         step_added = await run.between_steps(lambda: (trainer.add_view(view), trainer.step_count)[1])

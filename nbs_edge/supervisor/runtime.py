@@ -25,13 +25,16 @@ from nbs_edge.priors.pipeline import PriorPipeline
 from nbs_edge.recording import SessionWriter
 from nbs_edge.splat.threads import apply_thread_config
 from nbs_edge.storage import atomic_write_text, check_free_space, estimate_session_bytes
-from nbs_edge.supervisor import bootstrap, finish
+from nbs_edge.supervisor import bootstrap, finish, visuals
 from nbs_edge.supervisor.acquisition import Acquisition
 from nbs_edge.supervisor.events import Event, EventLog
 from nbs_edge.supervisor.lifecycle import CleanupStep, Outcome, run_main
+from nbs_edge.supervisor.live_view import LiveView
+from nbs_edge.supervisor.monitor import RunMonitor
 from nbs_edge.supervisor.notify import SystemdNotifier
 from nbs_edge.supervisor.policies import CriticalFailure
 from nbs_edge.supervisor.session import SessionPaths
+from nbs_edge.supervisor.session_meta import session_metadata
 from nbs_edge.supervisor.state import RunState, RunStats
 from nbs_edge.supervisor.status import StatusDisplay
 from nbs_edge.supervisor.training_thread import TrainingThread
@@ -44,9 +47,11 @@ class Supervisor:
 
     def __init__(self, cfg: NbsConfig, out_dir: Path, resume: bool = False, progress: bool = True,
                  on_rig: Callable[[Supervisor], None] | None = None, rig: Rig | None = None,
-                 notifier: SystemdNotifier | None = None, config_source: Path | None = None) -> None:
+                 notifier: SystemdNotifier | None = None, config_source: Path | None = None,
+                 live: LiveView | None = None) -> None:
         """``rig`` defaults to ``registry.build_rig(cfg)``; ``on_rig(supervisor)`` is called once it
-        exists, before anything connects (tests inject faults there)."""
+        exists, before anything connects (tests inject faults there). ``live``: the live view the session
+        streams to (started by the caller, which closes it)."""
         self.cfg = cfg
         self.paths = SessionPaths(Path(out_dir))
         self.resume = resume
@@ -59,6 +64,8 @@ class Supervisor:
         self.acquisition: Acquisition | None = None
         self.metrics: dict[str, Any] = {}
         self.config_source = config_source
+        self.live = live
+        self.monitor: RunMonitor | None = None
         self._resume_plan: bootstrap.ResumePlan | None = None
 
     # the run's parts, for tests and benchmarks
@@ -137,7 +144,7 @@ class Supervisor:
         else:
             await bootstrap.initial_views(run, acq)
         await self._train_and_acquire()
-        self.metrics = await finish.finish(run, acq)
+        self.metrics = await finish.finish(run, acq, self.monitor.psnr_history if self.monitor else ())
 
     # ------------------------------------------------------------------ training + the selection schedule
 
@@ -173,18 +180,23 @@ class Supervisor:
         # slow acquisition delays the schedule instead of leaving a view untrained at the end
         caps = selection_steps[1:] + [total]
         pending = [k for k in range(len(selection_steps)) if k >= len(run.stats.view_steps)]
+        self.monitor = RunMonitor(run, self.live.viewer if self.live is not None else None)
         with StatusDisplay(self, total) as status:
             self._status = status
             thread.set_max_steps(caps[pending[0]] if pending else total)
             thread.start()
-            for k in pending:
-                await self._wait_for_step(selection_steps[k])
-                if k == 0 and run.stats.initial_eval is None:
-                    run.stats.initial_eval = await finish.evaluate_heldout(run)
-                await self._acquisition_round(k)
-                thread.set_max_steps(caps[k + 1] if k + 1 < len(caps) else total)
-            thread.set_max_steps(total)
-            await self._wait_for_step(total)
+            monitor = asyncio.create_task(self.monitor.run_while(thread), name="monitor")
+            try:
+                for k in pending:
+                    await self._wait_for_step(selection_steps[k])
+                    if k == 0 and run.stats.initial_eval is None:
+                        run.stats.initial_eval = await finish.evaluate_heldout(run)
+                    await self._acquisition_round(k)
+                    thread.set_max_steps(caps[k + 1] if k + 1 < len(caps) else total)
+                thread.set_max_steps(total)
+                await self._wait_for_step(total)
+            finally:
+                monitor.cancel()
             self._status = None
         await self._stop_training()
         self._raise_if_training_died()
@@ -242,9 +254,14 @@ class Supervisor:
         if not self.resume:  # the run folder's config never holds a secret; a resume keeps the file it found
             atomic_write_text(self.paths.config, config_to_toml(self.cfg, secrets=False), what="session config")
         w = run.writer = SessionWriter(self.paths.next_recording(), self.cfg.recording,
-                                       metadata={"kind": "nbs_session"})
-        self.events.add_sink(lambda topic, payload, t: w.write_json(topic, payload, t, schema_name="nbs.Event")
-                             if not w.closed else None)
+                                       metadata=session_metadata(self.cfg, resumed=self.resume),
+                                       live=self.live.sink if self.live is not None else None)
+        try:
+            w.arm_tree = visuals.arm_tree(self.cfg)
+        except NbsEdgeError as exc:  # the readings and /tf base -> tcp are still recorded
+            log.warning("recording: no arm TF tree (%s)", exc)
+        visuals.publish_robot(w)
+        self.events.add_sink(lambda topic, payload, t: _record_event(w, topic, payload, t))
 
     async def _stop_arm(self) -> None:
         arm = self.arm
@@ -269,6 +286,19 @@ class Supervisor:
     async def _close_devices(self) -> None:
         if self.rig is not None:
             await self.rig.close()
+
+
+_LOG_LEVELS = {"overrun": "warning", "fallback": "warning", "failure": "error", "signal": "warning"}
+
+
+def _record_event(w: SessionWriter, topic: str, payload: dict[str, Any], t_ns: int) -> None:
+    """An event as JSON on its topic and as a foxglove.Log line on ``/log`` (the Log panel)."""
+    if w.closed:
+        return
+    w.write_json(topic, payload, t_ns, schema_name="nbs.Event")
+    kind = str(payload.get("kind", ""))
+    w.write_log(f"[{payload.get('stage', '')}] {kind}: {payload.get('message', '')}", _LOG_LEVELS.get(kind, "info"),
+                f"nbs-edge.{payload.get('stage', '')}", t_ns)
 
 
 def _first_leaf(group: BaseExceptionGroup) -> BaseException:

@@ -87,3 +87,20 @@ def test_bad_files_raise_data_error(tmp_path):
     for name in ("trunc.ply", "ascii.ply", "junk.ply", "missing.ply"):
         with pytest.raises(DataError):
             load_ply(tmp_path / name)
+
+
+def test_lower_degree_export_keeps_the_trained_bands_and_a_frame_comment(tmp_path):
+    m = _model(degree=3)
+    path = save_ply(m, tmp_path / "d1.ply", sh_degree=1, comments=["frame: robot base, z up, metres"])
+    lines, body = _header(path)
+    assert lines[2] == "comment frame: robot base, z up, metres"
+    assert sum(ln.startswith("property float f_rest_") for ln in lines) == 9  # 3 colours x 3 degree-1 bands
+    back = load_ply(path)
+    assert back.sh_degree == 1
+    assert torch.equal(back.params["shN"], m.params["shN"][:, :3])  # the first three bands, channel order kept
+    for name in ("means", "sh0", "opacities", "scales", "quats", "extras"):
+        assert torch.equal(back.params[name], m.params[name]), name
+    with pytest.raises(DataError, match="SH degree 4"):
+        save_ply(m, tmp_path / "bad.ply", sh_degree=4)
+    with pytest.raises(DataError, match="one line"):
+        save_ply(m, tmp_path / "bad.ply", comments=["two\nlines"])
