@@ -1,4 +1,5 @@
-"""Package layout (hal/, drivers/, sims/ install as nbs_edge.hal, .drivers, .sims) and the compiled CPU kernel."""
+"""Package layout (hal/, drivers/, sims/ install as nbs_edge.hal, .drivers, .sims; examples/ and systemd/ as the
+package data nbs_edge.examples and nbs_edge.systemd) and the compiled CPU kernel."""
 
 import sys
 from pathlib import Path
@@ -9,7 +10,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from build_ext_config import extension_modules  # noqa: E402
 
-ROOTS = {"nbs_edge": "nbs_edge", "nbs_edge.hal": "hal", "nbs_edge.drivers": "drivers", "nbs_edge.sims": "sims"}
+ROOTS = {"nbs_edge": "nbs_edge", "nbs_edge.hal": "hal", "nbs_edge.drivers": "drivers", "nbs_edge.sims": "sims",
+         "nbs_edge.examples": "examples", "nbs_edge.systemd": "systemd"}
 
 
 def _packages() -> list[str]:

@@ -7,4 +7,4 @@ import os as _os
 # under load). It only takes effect when set before torch is imported; an explicit setting wins.
 _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-__version__ = "0.1.0"
+from nbs_edge.about import VERSION as __version__  # noqa: E402, F401

@@ -16,7 +16,11 @@ the whole :class:`~nbs_edge.hal.rig.Rig`, its ground truth chosen by the camera'
 
 from __future__ import annotations
 
+import contextlib
 import importlib
+import os
+import sys
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -29,6 +33,7 @@ Kind = Literal["camera", "tactile", "arm", "safety"]
 
 NO_OPTIONS = "nbs_edge.config:NoOptions"
 REPLAY_OPTIONS = "nbs_edge.sims.replay_session:ReplayOptions"
+SIMS_SDK = "trimesh"  # the sim world's meshes and ray casting: the [sims] extra
 
 
 @dataclass(frozen=True)
@@ -44,7 +49,7 @@ class Backend:
 
 
 BACKENDS: list[Backend] = [
-    Backend("camera", "sim", "nbs_edge.sims.devices:SimCamera", "live-rendered RGB-D twin",
+    Backend("camera", "sim", "nbs_edge.sims.devices:SimCamera", "live-rendered RGB-D twin", SIMS_SDK, "sims",
             options="nbs_edge.sims.options:SimCameraOptions"),
     Backend("camera", "mcap_replay", "nbs_edge.sims.replay:McapReplayCamera", "RGB-D replay of a recorded session",
             options=REPLAY_OPTIONS),
@@ -52,18 +57,18 @@ BACKENDS: list[Backend] = [
             "nbs_edge.drivers.oakd_pipeline:OakDOptions"),
     Backend("camera", "realsense", "nbs_edge.drivers.realsense:RealSenseCamera", "Intel RealSense",
             "pyrealsense2", "realsense", True, "nbs_edge.drivers.realsense:RealSenseOptions"),
-    Backend("tactile", "sim", "nbs_edge.sims.devices:SimTactile", "DenseTact-like tactile twin"),
+    Backend("tactile", "sim", "nbs_edge.sims.devices:SimTactile", "DenseTact-like tactile twin", SIMS_SDK, "sims"),
     Backend("tactile", "mcap_replay", "nbs_edge.sims.replay:McapReplayTactile", "tactile replay",
             options=REPLAY_OPTIONS),
     Backend("tactile", "densetact", "nbs_edge.drivers.densetact:DenseTactSensor", "DenseTact USB camera (V4L2)",
             "cv2", None, True),
-    Backend("arm", "sim", "nbs_edge.sims.devices:SimArm", "kinematic Gen3 twin"),
+    Backend("arm", "sim", "nbs_edge.sims.devices:SimArm", "kinematic Gen3 twin", SIMS_SDK, "sims"),
     Backend("arm", "mcap_replay", "nbs_edge.sims.replay:McapReplayArm", "arm replay over recorded poses",
             options=REPLAY_OPTIONS),
     Backend("arm", "kortex", "nbs_edge.drivers.kinova.arm:KortexArm", "Kinova Gen3 over Kortex TCP/UDP",
             None, None, True, "nbs_edge.drivers.kinova.options:KortexOptions"),
     Backend("arm", "kortex_twin", "nbs_edge.sims.kortex_twin_backend:KortexTwinArm",
-            "Kortex client on an in-process wire-exact Gen3 twin that moves the sim world",
+            "Kortex client on an in-process wire-exact Gen3 twin that moves the sim world", SIMS_SDK, "sims",
             options="nbs_edge.sims.options:KortexTwinOptions"),
     Backend("safety", "sim", "nbs_edge.sims.safety_twin:TwinSafetyIO", "serial driver on a loopback e-stop box twin"),
     Backend("safety", "serial", "nbs_edge.drivers.safety_serial:SerialSafetyIO", "serial e-stop box (pyserial)",
@@ -94,11 +99,32 @@ def _import_target(target: str) -> Any:
     return getattr(importlib.import_module(module_name), name)
 
 
+@contextlib.contextmanager
+def vendor_output_to_stderr() -> Iterator[None]:
+    """Send what native vendor code prints on file descriptor 1 (depthai's USB warning) to stderr while
+    the block runs, so stdout carries only our output (``--json``)."""
+    try:
+        sys.stdout.flush()
+        saved = os.dup(1)
+    except (OSError, ValueError, AttributeError):  # no real stdout (captured by a test runner): nothing to guard
+        yield
+        return
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        with contextlib.suppress(OSError, ValueError):
+            sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def load_class(backend: Backend) -> type:
     """Import the backend's class; a missing vendor SDK raises MissingExtraError naming the extra."""
     module_name = backend.target.partition(":")[0]
     try:
-        return _import_target(backend.target)
+        with vendor_output_to_stderr():
+            return _import_target(backend.target)
     except ModuleNotFoundError as exc:
         if backend.sdk and exc.name and exc.name.split(".")[0] == backend.sdk:
             raise MissingExtraError(f"{backend.kind} backend '{backend.type}'", backend.sdk,
@@ -144,7 +170,12 @@ def build_rig(cfg: Any, context: dict[str, Any] | None = None) -> Rig:
     tactile = create("tactile", cfg, ctx) if cfg.tactile.type != "none" else None
     safety = create("safety", cfg, ctx) if cfg.safety.type != "none" else None
     target = TRUTHS.get(cfg.camera.type)
-    truth = _import_target(target).from_config(cfg, ctx, camera) if target else NoTruth()
+    try:
+        truth = _import_target(target).from_config(cfg, ctx, camera) if target else NoTruth()
+    except ModuleNotFoundError as exc:
+        if exc.name and exc.name.split(".")[0] == SIMS_SDK:
+            raise MissingExtraError(f"the ground truth of camera '{cfg.camera.type}'", SIMS_SDK, "sims") from exc
+        raise
     return Rig(camera, arm, tactile, safety, truth)
 
 
@@ -165,7 +196,8 @@ def probe(backend: Backend) -> ProbeResult:
     if probe_fn is None:
         return ProbeResult(True, "twin (always available)" if not backend.real else "")
     try:
-        return probe_fn()
+        with vendor_output_to_stderr():
+            return probe_fn()
     except Exception as exc:  # noqa: BLE001
         return ProbeResult(False, f"probe failed: {type(exc).__name__}: {exc}")
 

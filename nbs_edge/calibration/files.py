@@ -25,14 +25,14 @@ from __future__ import annotations
 import datetime as dt
 import json
 import os
-import subprocess
 from dataclasses import dataclass
-from functools import cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from nbs_edge.about import VERSION as NBS_EDGE_VERSION
+from nbs_edge.about import git_commit
 from nbs_edge.errors import DataError
 from nbs_edge.geometry import FisheyeCamera, PinholeCamera
 
@@ -62,23 +62,9 @@ def atomic_write_json(path: str | Path, obj: dict[str, Any]) -> Path:
     return atomic_write_bytes(path, (json.dumps(obj, indent=2) + "\n").encode())
 
 
-@cache
-def git_commit() -> str | None:
-    """The commit of the nbs-edge checkout this code runs from (None when not a git checkout)."""
-    here = Path(__file__).resolve().parent
-    try:
-        out = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True,
-                             timeout=5, check=False)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None if out.returncode == 0 else None
-
-
 def provenance() -> dict[str, Any]:
     """created_utc, nbs_edge_version and git_commit for a results file."""
-    from nbs_edge import __version__
-
-    return {"created_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"), "nbs_edge_version": __version__,
+    return {"created_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"), "nbs_edge_version": NBS_EDGE_VERSION,
             "git_commit": git_commit()}
 
 

@@ -6,11 +6,24 @@ import importlib
 
 import typer
 
+import nbs_edge
 from nbs_edge import registry
 from nbs_edge.errors import NbsEdgeError
 
 app = typer.Typer(name="nbs-edge", help="Next Best Sense edge runtime.", no_args_is_help=True,
                   pretty_exceptions_enable=False)
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(f"nbs-edge {nbs_edge.__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+                                       help="print the version and exit")) -> None:
+    """Next Best Sense edge runtime."""
 
 # (module, attribute, group name or None for top-level commands registered by the module itself)
 _GROUPS: list[tuple[str, str | None]] = [
@@ -20,6 +33,9 @@ _GROUPS: list[tuple[str, str | None]] = [
     ("nbs_edge.cli.plan_cmd", "plan"),
     ("nbs_edge.cli.run_cmd", None),
     ("nbs_edge.cli.calibrate_cmd", "calibrate"),
+    ("nbs_edge.cli.view_cmd", None),
+    ("nbs_edge.cli.examples_cmd", None),
+    ("nbs_edge.cli.doctor_cmd", None),
 ]
 
 

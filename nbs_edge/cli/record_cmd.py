@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import datetime as dt
+import json
 from pathlib import Path
+from typing import Any
 
 import typer
 from rich.console import Console
@@ -19,13 +22,39 @@ def _fail(exc: Exception) -> typer.Exit:
     return typer.Exit(2)
 
 
+def _wall(t_ns: int) -> str:
+    return dt.datetime.fromtimestamp(t_ns / 1e9, dt.UTC).isoformat(timespec="milliseconds")
+
+
+def info_dict(reader: SessionReader) -> dict[str, Any]:
+    """What ``record info --json`` prints (after :meth:`SessionReader.verify`)."""
+    start, end = reader.time_span_ns
+    w0, w1 = reader.wall_time_span_ns
+    return {"file": str(reader.path), "complete": reader.complete, "messages": reader.message_count,
+            "recovered": reader.recovered, "start_ns": start, "end_ns": end, "duration_s": reader.duration_s,
+            "start_utc": _wall(w0) if reader.clock_offset_ns else None,
+            "end_utc": _wall(w1) if reader.clock_offset_ns else None,
+            "topics": [{"topic": t.topic, "schema": t.schema_name, "encoding": t.encoding, "messages": t.count}
+                       for t in reader.topic_info()],
+            "schemas": reader.schemas, "metadata": reader.metadata(),
+            "damage": [{"offset": d.offset, "length": d.length, "what": d.what, "lost_messages": d.lost_messages}
+                       for d in reader.damage],
+            "status": status_lines(reader)}
+
+
 @app.command("info")
-def info(file: Path = typer.Argument(..., help="session MCAP file")) -> None:
+def info(file: Path = typer.Argument(..., help="session MCAP file"),
+         as_json: bool = typer.Option(False, "--json", help="print JSON (topics, counts, span, metadata, status)")) -> None:
     """Topics, message counts, time span and schemas; says whether the file was truncated."""
     try:
         reader = SessionReader(file, skip_corrupt=True)  # report damage rather than stop at it
     except DataError as exc:
         raise _fail(exc) from None
+    if as_json:
+        with reader:
+            reader.verify()
+            typer.echo(json.dumps(info_dict(reader), indent=2))
+        return
     console = Console(width=120)
     with reader:
         start, end = reader.time_span_ns
@@ -37,8 +66,10 @@ def info(file: Path = typer.Argument(..., help="session MCAP file")) -> None:
         for t in reader.topic_info():
             table.add_row(t.topic, t.schema_name, t.encoding, str(t.count))
         console.print(table)
+        wall = (f", {_wall(reader.wall_time_span_ns[0])} .. {_wall(reader.wall_time_span_ns[1])}"
+                if reader.clock_offset_ns else "")
         console.print(f"messages: {reader.message_count}  time span: {start} .. {end} ns "
-                      f"({reader.duration_s:.3f} s)")
+                      f"({reader.duration_s:.3f} s{wall})")
         console.print("schemas: " + ", ".join(f"{name} ({enc})" for name, enc in sorted(reader.schemas.items())))
         meta = reader.metadata()
         if meta:

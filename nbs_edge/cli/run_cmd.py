@@ -40,6 +40,29 @@ def build_config(config: Path | None, mock: bool, scene: str | None, replay: Pat
     return load_config(config, overrides)
 
 
+def fit_schedule(cfg: NbsConfig) -> str | None:
+    """Scale ``supervisor.select_every`` down when ``train.steps`` ends before the last selection would
+    (``--steps`` below the schedule); returns the warning to print, None when the schedule fits."""
+    sup, steps = cfg.supervisor, cfg.train.steps
+    if sup.views_to_add == 0 or sup.select_every * sup.views_to_add < steps:
+        return None
+    every = max(1, steps // (sup.views_to_add + 1))
+    msg = (f"warning: train.steps = {steps} ends before the selection schedule ({sup.views_to_add} views every "
+           f"{sup.select_every} steps needs more than {sup.select_every * sup.views_to_add}); "
+           f"supervisor.select_every scaled to {every}")
+    cfg.supervisor.select_every = every
+    return msg
+
+
+def live_overrides(live: bool, host: str | None, port: int | None, viewer_port: int | None) -> dict[str, Any]:
+    """The ``[live]`` config section the --live options set."""
+    out: dict[str, Any] = {"enabled": True} if live else {}
+    for key, value in (("host", host), ("port", port), ("viewer_port", viewer_port)):
+        if value is not None:
+            out[key] = value
+    return out
+
+
 def summary_table(out: Path, metrics: dict[str, Any]) -> Table:
     t = Table(title=f"nbs-edge run: {out}")
     t.add_column("figure")
@@ -97,8 +120,15 @@ def run(config: Path | None = typer.Option(None, "--config", "-c", help="TOML co
                                              "start, or the newest one resumed if it is unfinished (systemd)"),
         resume: Path | None = typer.Option(None, "--resume", help="continue the killed run in this session folder"),
         steps: int | None = typer.Option(None, "--steps", help="override train.steps"),
-        quiet: bool = typer.Option(False, "--quiet", help="no progress display")) -> None:
+        quiet: bool = typer.Option(False, "--quiet", help="no progress display"),
+        live: bool = typer.Option(False, "--live", help="serve the live view: Foxglove WebSocket + browser viewer "
+                                  "(needs pip install 'nbs-edge[live]')"),
+        live_port: int | None = typer.Option(None, "--live-port", help="Foxglove WebSocket port (default 8765)"),
+        live_host: str | None = typer.Option(None, "--live-host", help="address the live view binds "
+                                             "(default 127.0.0.1; 0.0.0.0: every interface)"),
+        viewer_port: int | None = typer.Option(None, "--viewer-port", help="browser viewer port (default 8080)")) -> None:
     """Run Next Best Sense: initial views, priors, lifting, training, FisherRF selection, report."""
+    from nbs_edge.supervisor.live_view import LiveView
     from nbs_edge.supervisor.runtime import Supervisor
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -120,11 +150,26 @@ def run(config: Path | None = typer.Option(None, "--config", "-c", help="TOML co
                 raise typer.Exit(0)
             source = Path(state["config_path"]) if state.get("config_path") else None
             cfg = with_credentials(load_config(out_dir / "config.toml"), source)
+        extra = live_overrides(live, live_host, live_port, viewer_port)
+        if extra:
+            cfg.live = cfg.live.model_validate({**cfg.live.model_dump(), **extra})
+        if steps is not None and (warning := fit_schedule(cfg)):
+            typer.echo(warning, err=True)
+        view = LiveView.start(cfg.live) if cfg.live.enabled else None  # a port in use fails here, before the run
     except NbsEdgeError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
-    sup = Supervisor(cfg, out_dir, resume=resuming, progress=not quiet, config_source=source)
-    outcome = asyncio.run(sup.run())
+    except ValueError as exc:  # pydantic: a bad --live-* value
+        typer.echo(f"error: live view options: {exc}", err=True)
+        raise typer.Exit(2) from None
+    if view is not None:
+        typer.echo(f"live view: {view.describe()}", err=True)
+    try:
+        sup = Supervisor(cfg, out_dir, resume=resuming, progress=not quiet, config_source=source, live=view)
+        outcome = asyncio.run(sup.run())
+    finally:
+        if view is not None:
+            view.close()
     console = Console()
     if sup.metrics:
         console.print(summary_table(out_dir, sup.metrics))

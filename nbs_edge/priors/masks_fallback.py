@@ -15,12 +15,23 @@ from typing import Any
 
 import numpy as np
 from scipy import ndimage
-from skimage.measure import label as connected_components
-from skimage.segmentation import felzenszwalb
 
 from nbs_edge.config import MaskConfig
+from nbs_edge.errors import MissingExtraError
 from nbs_edge.priors.mask_ops import order_by_area
 from nbs_edge.priors.views import PriorView
+
+
+def _skimage() -> tuple[Any, Any]:
+    """(felzenszwalb, label) of scikit-image (the ``[masks]`` extra), imported when first needed."""
+    try:
+        from skimage.measure import label
+        from skimage.segmentation import felzenszwalb
+    except ModuleNotFoundError as exc:
+        if exc.name and exc.name.split(".")[0] == "skimage":
+            raise MissingExtraError("model-free masks (priors.masks 'fallback')", "scikit-image", "masks") from None
+        raise
+    return felzenszwalb, label
 
 
 def depth_edges(depth: np.ndarray, rel_jump: float) -> np.ndarray:
@@ -45,6 +56,7 @@ def _absorb(labels: np.ndarray, drop: np.ndarray) -> np.ndarray:
 
 def segment_labels(rgb: np.ndarray, depth: np.ndarray | None, cfg: MaskConfig) -> np.ndarray:
     """Segment label image [H, W] int (0..K-1) of colour [H, W, 3] uint8 and depth [H, W] metres."""
+    felzenszwalb, connected_components = _skimage()
     min_size = max(cfg.min_area_px, 1)
     labels = felzenszwalb(rgb.astype(np.float64) / 255.0, scale=cfg.fallback_scale, sigma=cfg.fallback_sigma,
                           min_size=min_size, channel_axis=-1)
@@ -71,6 +83,7 @@ class GraphSegmentMasks:
 
     def __init__(self, cfg: MaskConfig | None = None) -> None:
         self.cfg = cfg or MaskConfig(type="fallback")
+        _skimage()  # a missing extra is an error when the pipeline is built, before the first view
 
     @classmethod
     def from_config(cls, cfg: Any, context: dict | None = None) -> GraphSegmentMasks:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from nbs_edge.errors import DeviceInitError
+from nbs_edge.errors import DeviceInitError, MissingExtraError
 
 log = logging.getLogger(__name__)
 
@@ -40,12 +40,23 @@ def describe(inputs: Sequence[TensorSpec], outputs: Sequence[TensorSpec]) -> str
     return f"inputs ({'; '.join(s.describe() for s in inputs)}) -> outputs ({'; '.join(s.describe() for s in outputs)})"
 
 
+def import_onnxruntime(what: str) -> Any:
+    """The onnxruntime module (the ``[onnx]`` extra); MissingExtraError naming it when absent."""
+    try:
+        import onnxruntime
+    except ModuleNotFoundError as exc:
+        if exc.name and exc.name.split(".")[0] == "onnxruntime":
+            raise MissingExtraError(what, "onnxruntime", "onnx") from None
+        raise
+    return onnxruntime
+
+
 def resolve_providers(requested: Sequence[str], what: str) -> list[str]:
     """Keep the requested execution providers that this onnxruntime has, CPU always last.
 
     A requested provider that is absent (CUDA on a CPU-only install) is dropped with a warning.
     """
-    import onnxruntime as ort
+    ort = import_onnxruntime(what)
 
     available = set(ort.get_available_providers())
     out = []
@@ -63,13 +74,12 @@ def resolve_providers(requested: Sequence[str], what: str) -> list[str]:
 
 def open_session(path: str | Path | None, providers: Sequence[str], what: str, expected: str) -> Any:
     """An onnxruntime InferenceSession for ``path``; ModelFileError naming the file and ``expected``."""
-    import onnxruntime as ort
-
     if path is None:
         raise ModelFileError(f"{what}: no model file configured; expected an ONNX file with {expected}")
     p = Path(path)
     if not p.is_file():
         raise ModelFileError(f"{what}: model file {p} does not exist; expected an ONNX file with {expected}")
+    ort = import_onnxruntime(what)
     opts = ort.SessionOptions()
     opts.log_severity_level = 3
     try:

@@ -14,9 +14,10 @@ import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-FOUNDATION = {"errors", "geometry", "config", "storage"}
+FOUNDATION = {"errors", "geometry", "config", "storage", "about"}
 ALLOWED: dict[str, set[str]] = {
     "errors": set(),
+    "about": set(),  # version and git commit: a leaf
     "storage": {"errors", "config"},  # atomic writes, free-space checks
     "geometry": {"errors"},
     # loading a config asks the registry which backends exist and their options, and reads a named hand-eye file
@@ -31,11 +32,14 @@ ALLOWED: dict[str, set[str]] = {
     "calibration": FOUNDATION | {"hal", "planning", "recording"},
     "supervisor": FOUNDATION | {"hal", "splat", "fisher", "priors", "planning", "recording", "touch", "registry"},
     "registry": {"errors", "config", "hal", "drivers", "sims"},
-    "cli": FOUNDATION | {"registry", "supervisor", "recording", "planning", "calibration", "hal", "splat"},
+    "cli": FOUNDATION | {"registry", "supervisor", "recording", "planning", "calibration", "hal", "splat",
+                         "examples", "systemd"},  # the shipped example files and units (package data)
+    "examples": set(),
+    "systemd": set(),
     "drivers": FOUNDATION | {"hal", "recording", "planning", "calibration"},  # calibration files they read
     "sims": FOUNDATION | {"hal", "recording", "planning", "priors", "drivers", "calibration"},
     "__main__": {"cli"},
-    "__init__": set(),
+    "__init__": {"about"},
 }
 SOURCES = {"nbs_edge": ROOT / "nbs_edge", "hal": ROOT / "hal", "drivers": ROOT / "drivers", "sims": ROOT / "sims"}
 MODULE_IN_STRING = re.compile(r"\bnbs_edge\.([a-z_]+)")

@@ -1,0 +1,1 @@
+"""The systemd unit and udev rules nbs-edge ships (package data: ``nbs-edge examples DIR`` copies them)."""
