@@ -10,7 +10,13 @@ import threading
 from typer.testing import CliRunner
 
 from nbs_edge.cli.app import app
-from nbs_edge.cli.doctor_checks import check_arm_network, check_calibration, check_extras, check_udev, run_checks
+from nbs_edge.cli.doctor_checks import (
+    check_arm_network,
+    check_calibration,
+    check_extras,
+    check_udev,
+    run_checks,
+)
 from nbs_edge.config import load_config
 from nbs_edge.sims.kortex_server import KortexTwinThread
 
