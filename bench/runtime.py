@@ -1,6 +1,6 @@
 """Supervisor overhead: training steps/s inside the runtime vs the bare trainer, and during view acquisition.
 
-    python -m bench.runtime [--quick] [--config examples/demo.toml] [--steps S]
+    python -m bench.runtime [--quick] [--config examples/demo.toml] [--steps S] [--live]
 
 1. ``nbs-edge run --mock`` in-process (``Supervisor`` on the sim twins, the demo config), with the
    end time of every training step and the time each selection decided recorded.
@@ -15,6 +15,11 @@ Figures (bench/results/runtime.json):
   priors + add) / runtime steps/s outside them;
 - ``decision_to_trained_s``: per added view, from the selection's decision to the end of the first
   step trained on the new view (split into decision -> added and added -> trained).
+
+``--live``: every repeat runs the supervisor twice, alternating, without and with the live view
+(Foxglove WebSocket server + browser viewer) and one Foxglove client connected that reads
+everything; ``live_overhead_ratio`` = steps/s with the live view / steps/s without (outside
+acquisition, median per-step time), ``live_run_time_ratio`` = run time without / with.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse  # noqa: E402
 import asyncio  # noqa: E402
+import contextlib  # noqa: E402
 import json  # noqa: E402
 import statistics  # noqa: E402
 import tempfile  # noqa: E402
@@ -62,9 +68,10 @@ class TimedSupervisor(Supervisor):
     Step end times, selection decisions and stage timings are the supervisor's own figures
     (``stats.step_ends``, ``stats.decisions``, ``stats.stage_s``)."""
 
-    def __init__(self, cfg: NbsConfig, out_dir: Path) -> None:
-        super().__init__(cfg, out_dir, progress=False)
+    def __init__(self, cfg: NbsConfig, out_dir: Path, live: Any = None) -> None:
+        super().__init__(cfg, out_dir, progress=False, live=live)
         self.initial_state: dict | None = None
+        self.live_messages = 0  # messages the connected live client received
 
     async def _train_and_acquire(self) -> None:
         assert self.trainer is not None
@@ -191,7 +198,7 @@ def latencies(sup: TimedSupervisor, log: StepLog) -> list[dict[str, float]]:
     """Per added view: selection decision -> added -> end of the first step trained on it (s)."""
     out = []
     windows = sup.stats.acquisition_windows
-    for k, (decided, step_added) in enumerate(zip(sup.decisions, sup.stats.view_steps, strict=False)):
+    for k, (decided, step_added) in enumerate(zip(sup.stats.decisions, sup.stats.view_steps, strict=False)):
         trained = log.ends.get(step_added + 1)  # the trainer trains a new view next
         added = windows[k][1] if k < len(windows) else float("nan")  # window end: just after add + record
         if trained is None:
@@ -201,16 +208,32 @@ def latencies(sup: TimedSupervisor, log: StepLog) -> list[dict[str, float]]:
     return out
 
 
-def one_pair(cfg: NbsConfig) -> tuple[TimedSupervisor, StepLog, StepLog, float]:
-    """One runtime run, then its bare replay right after it: (supervisor, runtime log, bare log, run seconds)."""
-    with tempfile.TemporaryDirectory(prefix="nbs_runtime_") as tmp:
-        sup = TimedSupervisor(cfg, Path(tmp) / "session")
+def one_pair(cfg: NbsConfig, live: bool = False) -> tuple[TimedSupervisor, StepLog, StepLog, float]:
+    """One runtime run, then its bare replay right after it: (supervisor, runtime log, bare log, run seconds).
+
+    ``live``: with the live view on and one Foxglove client connected, reading every topic."""
+    with tempfile.TemporaryDirectory(prefix="nbs_runtime_") as tmp, contextlib.ExitStack() as stack:
+        view = client = None
+        if live:
+            from bench.live_client import BackgroundClient
+            from nbs_edge.config import LiveConfig
+            from nbs_edge.supervisor.live_view import LiveView
+
+            view = stack.enter_context(LiveView.start(LiveConfig(enabled=True, port=0, viewer_port=0)))
+            client = BackgroundClient(f"ws://127.0.0.1:{view.sink.port}", 3600.0)
+            time.sleep(0.5)
+        sup = TimedSupervisor(cfg, Path(tmp) / "session", view)
         t0 = time.perf_counter()
         outcome = asyncio.run(sup.run())
         run_s = time.perf_counter() - t0
+        if view is not None:
+            view.close()
+            got = client.join(30.0)
+            sup.live_messages = sum(len(v) for v in got.messages.values())
     if outcome.exit_code != 0:
         raise SystemExit(f"runtime benchmark: the supervisor run failed: {outcome.reason}")
-    return sup, StepLog({s: t for t, s, _ in sup.stats.step_ends}), bare_replay(sup), run_s
+    bare = bare_replay(sup) if not live else StepLog({})  # the live runs are compared with the plain ones
+    return sup, StepLog({s: t for t, s, _ in sup.stats.step_ends}), bare, run_s
 
 
 def pair_figures(sup: TimedSupervisor, runtime: StepLog, bare: StepLog) -> dict[str, float]:
@@ -228,21 +251,42 @@ def pair_figures(sup: TimedSupervisor, runtime: StepLog, bare: StepLog) -> dict[
             "steps_in_acquisition": n_in, "steps_outside_acquisition": n_out}
 
 
-def run(cfg: NbsConfig, console: Console, attribution_steps: int = 0, repeats: int = 3) -> dict:
-    """``repeats`` pairs (runtime run, then its bare replay), alternating; figures are medians over pairs."""
-    pairs = []
+def live_figures(plain: tuple[TimedSupervisor, StepLog, float], live: tuple[TimedSupervisor, StepLog, float]
+                 ) -> dict[str, float]:
+    """Steps/s outside acquisition with the live view / without it, and run time without / with."""
+    rates = []
+    for sup, log, _ in (plain, live):
+        inside = step_windows(sup.stats.acquisition_windows, log.ends)
+        rates.append(median_rate(log.durations([s for s in sorted(log.ends) if s not in inside and s - 1 in log.ends])))
+    return {"live_overhead_ratio": rates[1] / rates[0], "live_run_time_ratio": plain[2] / live[2],
+            "live_messages_received": live[0].live_messages}
+
+
+def run(cfg: NbsConfig, console: Console, attribution_steps: int = 0, repeats: int = 3, live: bool = False) -> dict:
+    """``repeats`` pairs (runtime run, then its bare replay), alternating; figures are medians over pairs.
+    ``live``: each repeat also runs with the live view (and one client), alternating with the plain run."""
+    pairs, live_pairs = [], []
     for r in range(repeats):
         sup, runtime, bare, run_s = one_pair(cfg)
         fig = pair_figures(sup, runtime, bare)
         pairs.append((sup, runtime, fig, run_s))
         console.print(f"pair {r + 1}/{repeats}: {len(runtime.ends)} steps, {len(sup.stats.view_steps)} views, "
                       f"{run_s:.0f} s; overhead {fig['overhead_ratio']:.3f}, acquisition {fig['acquisition_ratio']:.3f}")
+        if live:
+            lsup, lruntime, _, lrun_s = one_pair(cfg, live=True)
+            lf = live_figures((sup, runtime, run_s), (lsup, lruntime, lrun_s))
+            live_pairs.append(lf)
+            console.print(f"  with the live view and a client: {lrun_s:.0f} s, {lsup.live_messages} messages received;"
+                          f" steps/s ratio {lf['live_overhead_ratio']:.3f}, run time ratio "
+                          f"{lf['live_run_time_ratio']:.3f}")
     med = {k: statistics.median(p[2][k] for p in pairs) for k in pairs[0][2]}
+    if live_pairs:
+        med.update({k: statistics.median(p[k] for p in live_pairs) for k in live_pairs[0]})
     sup, runtime, _, run_s = pairs[-1]
     lat = latencies(sup, runtime)
     gaussians = [g for _, _, g in sup.stats.step_ends]
     result = {
-        **med, "pairs": [p[2] for p in pairs], "repeats": repeats,
+        **med, "pairs": [p[2] for p in pairs], "repeats": repeats, "live_pairs": live_pairs,
         "acquisition_windows_s": [t1 - t0 for t0, t1, _, _ in sup.stats.acquisition_windows],
         "selection_s": sup.stats.selection_s, "stage_s": sup.stats.stage_s,
         "decision_to_trained_s": [x["decision_to_trained_s"] for x in lat],
@@ -277,6 +321,8 @@ def main() -> None:
     ap.add_argument("--torch-threads", type=int, default=None, help="override splat.torch_threads (runtime and bare)")
     ap.add_argument("--camera-fps", type=float, default=None, help="override camera.fps (the twin's stream rate)")
     ap.add_argument("--repeats", type=int, default=None, help="runtime/bare pairs, alternating (default 3, quick 2)")
+    ap.add_argument("--live", action="store_true", help="also run with the live view and one connected client, "
+                    "alternating with the plain runs (live_overhead_ratio)")
     args = ap.parse_args()
     console = Console()
     if args.quick:
@@ -291,8 +337,8 @@ def main() -> None:
     if args.camera_fps is not None:
         cfg.camera.fps = args.camera_fps
     apply_thread_config(cfg.splat)  # the bare baseline's threads (the supervisor's run sets the same)
-    result = run(cfg, console, args.attribution, args.repeats or (2 if args.quick else 3))
-    name = args.name or ("runtime_quick" if args.quick else "runtime")
+    result = run(cfg, console, args.attribution, args.repeats or (2 if args.quick else 3), args.live)
+    name = args.name or ("runtime_quick" if args.quick else "runtime") + ("_live" if args.live else "")
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
     (RESULTS_DIR / f"{name}.json").write_text(json.dumps(result, indent=2, default=_jsonable) + "\n")
     ok_o = result["overhead_ratio"] >= 0.90
@@ -303,6 +349,10 @@ def main() -> None:
     console.print(f"acquisition: {result['steps_per_s_during_acquisition']:.2f} vs "
                   f"{result['steps_per_s_outside_acquisition']:.2f} steps/s -> [bold]{result['acquisition_ratio']:.3f}[/] "
                   f"({'ok' if ok_a else 'MISSED'} >= 0.70)")
+    if args.live:
+        ok_l = result["live_overhead_ratio"] >= 0.90
+        console.print(f"live view with one client: steps/s ratio [bold]{result['live_overhead_ratio']:.3f}[/] "
+                      f"({'ok' if ok_l else 'MISSED'} >= 0.90), run time ratio {result['live_run_time_ratio']:.3f}")
     if result["decision_to_trained_s"]:
         console.print("decision -> trained on: " + ", ".join(f"{x:.2f}" for x in result["decision_to_trained_s"])
                       + f" s (median {result['decision_to_trained_median_s']:.2f} s)")

@@ -91,6 +91,8 @@ class SplatViewer:
         self._lock = threading.Lock()
         self._cameras: dict[str, Any] = {}  # name -> viser frustum handle
         self._framed = False
+        self.splat_updates = 0  # how often show_splat ran (tests, logs)
+        self.shown_gaussians = 0
         self._server.scene.set_up_direction("+z")
         self._server.scene.add_grid("/ground", width=2.0, height=2.0, cell_size=0.1, section_size=0.5)
         log.info("browser viewer on %s", self.url)
@@ -105,6 +107,8 @@ class SplatViewer:
                 self._frame(splat.centers)
             self._server.scene.add_gaussian_splats("/splat", centers=splat.centers, covariances=splat.covariances,
                                                    rgbs=splat.rgbs, opacities=splat.opacities)
+            self.splat_updates += 1
+            self.shown_gaussians = len(splat.centers)
 
     def _frame(self, points: np.ndarray) -> None:
         """Point the initial camera at the bulk of ``points`` [N, 3] from above and to the side."""

@@ -5,7 +5,7 @@ port in use stops it before anything moves."""
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from nbs_edge.config import LiveConfig
@@ -19,6 +19,7 @@ log = logging.getLogger("nbs_edge.supervisor")
 class LiveView:
     sink: LiveSink
     viewer: SplatViewer | None
+    _closed: bool = field(default=False, init=False)
 
     @classmethod
     def start(cls, cfg: LiveConfig) -> LiveView:
@@ -43,6 +44,10 @@ class LiveView:
         return "; ".join(parts)
 
     def close(self) -> None:
+        """Stop both servers (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
         try:
             self.sink.close()
         finally:

@@ -18,13 +18,13 @@ from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.Log_pb2 import Log
 
+from bench.live_client import SUBPROTOCOLS, BackgroundClient, collect
 from nbs_edge.errors import ConfigError, MissingExtraError
 from nbs_edge.geometry import look_at
 from nbs_edge.hal.readings import ArmMode, ArmState, Provenance
 from nbs_edge.recording import SessionReader, SessionWriter
 from nbs_edge.recording.live import LiveSink
 from nbs_edge.recording.scene import decode_point_cloud, encode_point_cloud
-from tests.recording.foxglove_client import SUBPROTOCOLS, BackgroundClient, collect
 from tests.recording.session_builder import make_frame
 
 pytest.importorskip("foxglove")

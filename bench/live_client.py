@@ -1,5 +1,6 @@
-"""A minimal Foxglove WebSocket protocol client on the ``websockets`` package (not the SDK), for tests:
-it reads the server's advertisements, subscribes, and collects binary message data per topic."""
+"""A minimal Foxglove WebSocket protocol client on the ``websockets`` package (not the SDK), for the live
+view's tests and ``bench.runtime --live``: it reads the advertisements, subscribes, and collects message data per
+topic."""
 
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ async def collect(url: str, seconds: float, want: set[str] | None = None) -> Rec
         while (left := end - loop.time()) > 0:
             try:
                 msg = await asyncio.wait_for(ws.recv(), left)
-            except TimeoutError:
+            except (TimeoutError, websockets.exceptions.ConnectionClosed):  # time is up, or the server stopped
                 break
             if isinstance(msg, str):
                 body = json.loads(msg)
