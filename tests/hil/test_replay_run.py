@@ -24,7 +24,7 @@ def test_replay_run_uses_recorded_poses(tmp_path):
     outcome = asyncio.run(sup.run())
     assert outcome.exit_code == 0, outcome.reason
     with SessionReader(capture) as r:
-        recorded = np.stack([p.T[:3, 3] for p in r.poses(child=cfg.camera.id)])
+        recorded = np.stack([p.T[:3, 3] for p in r.camera_poses(cfg.camera.id)])
     views = sup.trainer.views
     assert len(views) == 5
     for v in views:  # every training view sits at a recorded camera pose
