@@ -7,6 +7,7 @@ translated into these at the driver boundary and never escape a worker thread.
 from __future__ import annotations
 
 import errno
+from typing import Any
 
 
 class NbsEdgeError(Exception):
@@ -94,6 +95,19 @@ class MissingExtraError(DeviceUnavailableError):
         super().__init__(f"{what} needs the '{package}' package: pip install 'nbs-edge[{extra}]'")
 
 
+def import_extra(module: str, what: str, package: str, extra: str) -> Any:
+    """``importlib.import_module(module)``, or MissingExtraError naming the extra when its top-level
+    package is not installed (an import error inside an installed package is not masked)."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name and exc.name.split(".")[0] == module.split(".")[0]:
+            raise MissingExtraError(what, package, extra) from None
+        raise
+
+
 __all__ = [
     "ArmFaultError",
     "ConfigError",
@@ -103,6 +117,7 @@ __all__ = [
     "DeviceTimeoutError",
     "DeviceUnavailableError",
     "MissingExtraError",
+    "import_extra",
     "MissingTopicsError",
     "NbsEdgeError",
     "NotConnectedError",

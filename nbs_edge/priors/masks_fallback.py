@@ -17,21 +17,17 @@ import numpy as np
 from scipy import ndimage
 
 from nbs_edge.config import MaskConfig
-from nbs_edge.errors import MissingExtraError
+from nbs_edge.errors import import_extra
 from nbs_edge.priors.mask_ops import order_by_area
 from nbs_edge.priors.views import PriorView
 
 
 def _skimage() -> tuple[Any, Any]:
     """(felzenszwalb, label) of scikit-image (the ``[masks]`` extra), imported when first needed."""
-    try:
-        from skimage.measure import label
-        from skimage.segmentation import felzenszwalb
-    except ModuleNotFoundError as exc:
-        if exc.name and exc.name.split(".")[0] == "skimage":
-            raise MissingExtraError("model-free masks (priors.masks 'fallback')", "scikit-image", "masks") from None
-        raise
-    return felzenszwalb, label
+    what = "model-free masks (priors.masks 'fallback')"
+    measure = import_extra("skimage.measure", what, "scikit-image", "masks")
+    segmentation = import_extra("skimage.segmentation", what, "scikit-image", "masks")
+    return segmentation.felzenszwalb, measure.label
 
 
 def depth_edges(depth: np.ndarray, rel_jump: float) -> np.ndarray:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from nbs_edge.errors import DeviceInitError, MissingExtraError
+from nbs_edge.errors import DeviceInitError, import_extra
 
 log = logging.getLogger(__name__)
 
@@ -42,13 +42,7 @@ def describe(inputs: Sequence[TensorSpec], outputs: Sequence[TensorSpec]) -> str
 
 def import_onnxruntime(what: str) -> Any:
     """The onnxruntime module (the ``[onnx]`` extra); MissingExtraError naming it when absent."""
-    try:
-        import onnxruntime
-    except ModuleNotFoundError as exc:
-        if exc.name and exc.name.split(".")[0] == "onnxruntime":
-            raise MissingExtraError(what, "onnxruntime", "onnx") from None
-        raise
-    return onnxruntime
+    return import_extra("onnxruntime", what, "onnxruntime", "onnx")
 
 
 def resolve_providers(requested: Sequence[str], what: str) -> list[str]:

@@ -23,7 +23,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from nbs_edge.errors import ConfigError, MissingExtraError
+from nbs_edge.errors import ConfigError, import_extra
 from nbs_edge.recording import topics
 
 log = logging.getLogger(__name__)
@@ -35,13 +35,7 @@ LATCHED = (topics.TF, topics.ROBOT_DESCRIPTION, topics.SPLAT, topics.SELECTION_S
 
 def import_foxglove() -> Any:
     """The ``foxglove`` SDK module; MissingExtraError naming ``pip install 'nbs-edge[live]'`` when absent."""
-    try:
-        import foxglove
-    except ModuleNotFoundError as exc:
-        if exc.name and exc.name.split(".")[0] == "foxglove":
-            raise MissingExtraError("the live view (--live)", "foxglove-sdk", "live") from None
-        raise
-    return foxglove
+    return import_extra("foxglove", "the live view (--live)", "foxglove-sdk", "live")
 
 
 def check_port_free(host: str, port: int, what: str) -> None:

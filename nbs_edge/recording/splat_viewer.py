@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from nbs_edge.errors import ConfigError, DataError, MissingExtraError
+from nbs_edge.errors import ConfigError, DataError, import_extra
 from nbs_edge.geometry import matrix_to_quat
 from nbs_edge.recording.live import check_port_free
 
@@ -26,13 +26,7 @@ THUMBNAIL_WIDTH = 160
 
 
 def import_viser() -> Any:
-    try:
-        import viser
-    except ModuleNotFoundError as exc:
-        if exc.name and exc.name.split(".")[0] == "viser":
-            raise MissingExtraError("the browser viewer", "viser", "live") from None
-        raise
-    return viser
+    return import_extra("viser", "the browser viewer", "viser", "live")
 
 
 @dataclass(frozen=True)

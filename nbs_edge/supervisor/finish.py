@@ -149,7 +149,7 @@ def render_rows(model: Any, views: Sequence[TrainingView], sh_degree: int, backe
 
 def _heldout_psnr_figure(run: RunState, history: Sequence[tuple[int, float]], path: Path) -> None:
     init, stats = run.stats.initial_eval, run.stats
-    initial = (stats.view_steps[0] if stats.view_steps else 0, init["psnr"]) if init else None
+    initial = (run.cfg.supervisor.select_every, init["psnr"]) if init else None  # taken at the first selection
     final_psnr = None
     if run.paths.metrics.is_file():
         import json

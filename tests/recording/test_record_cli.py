@@ -33,7 +33,10 @@ def test_info_reports_truncation_and_recover_fixes_it(tmp_path):
     data = s.path.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) // 2])
-    with SessionReader(cut) as r:
+    # count as the CLI reads: skipping corrupt regions (its scan may find intact records after the torn
+    # chunk, depending on where the cut falls in the compressed bytes, which the wall-clock log times vary)
+    with SessionReader(cut, skip_corrupt=True) as r:
+        r.verify()
         recovered = r.recovered
     res = runner.invoke(app, ["record", "info", str(cut)], env={"COLUMNS": "200"})
     assert res.exit_code == 0, res.output
