@@ -19,6 +19,7 @@ from nbs_edge.splat.views import TrainingView
 FRAMES = 36
 FRAME_MS = 80
 MAX_WIDTH = 320
+MIN_WIDTH = 240  # a smaller camera is rendered at this width (same field of view)
 
 
 def turntable_poses(center: Sequence[float], views: Sequence[TrainingView], frames: int = FRAMES) -> list[np.ndarray]:
@@ -55,7 +56,11 @@ def render_frames(model, poses: Sequence[np.ndarray], camera: PinholeCamera, sh_
 
 def write_turntable(model, poses: Sequence[np.ndarray], camera: PinholeCamera, sh_degree: int,  # noqa: ANN001
                     backend: str, path: Path) -> Path:
-    """The frames as a looping GIF at ``path`` (scaled to at most MAX_WIDTH pixels wide)."""
+    """The frames as a looping GIF at ``path`` (rendered at least MIN_WIDTH, scaled to at most MAX_WIDTH wide)."""
+    if camera.width < MIN_WIDTH:
+        k = MIN_WIDTH / camera.width
+        camera = PinholeCamera(MIN_WIDTH, round(camera.height * k), camera.fx * k, camera.fy * k, camera.cx * k,
+                               camera.cy * k)
     frames = [Image.fromarray(f) for f in render_frames(model, poses, camera, sh_degree, backend)]
     if frames and frames[0].width > MAX_WIDTH:
         size = (MAX_WIDTH, round(frames[0].height * MAX_WIDTH / frames[0].width))

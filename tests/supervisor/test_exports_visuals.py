@@ -94,3 +94,24 @@ def test_display_urdf_draws_each_segment_from_its_link_to_the_next_joint():
     assert n == 8
     # the kinematics are untouched: the same joints, origins and axes as the planning URDF
     assert [ET.tostring(j) for j in root.iter("joint")] == [ET.tostring(j) for j in ET.fromstring(gen3_urdf()).iter("joint")]
+
+
+def test_turntable_ring_sits_on_the_views_and_the_gif_loops(tmp_path):
+    from PIL import Image
+
+    from nbs_edge.supervisor import turntable
+
+    center = np.array([0.5, 0.0, 0.1])
+    cam = PinholeCamera(64, 48, 55.0, 55.0, 32.0, 24.0)
+    eyes = [center + 0.4 * np.array([np.cos(a) * np.cos(0.5), np.sin(a) * np.cos(0.5), np.sin(0.5)])
+            for a in (0.3, 1.9, 4.0)]
+    views = [TrainingView(torch.zeros(48, 64, 3), cam, look_at(e, center), name=f"h{i}") for i, e in enumerate(eyes)]
+    poses = turntable.turntable_poses(center, views, frames=12)
+    rel = np.array([T[:3, 3] - center for T in poses])
+    assert np.allclose(np.linalg.norm(rel, axis=1), 0.4) and np.allclose(rel[:, 2], 0.4 * np.sin(0.5))
+    assert np.allclose(poses[0][:3, 3], eyes[0])  # starts at the first view
+    for T in poses:  # every frame looks at the object
+        assert np.allclose(np.cross(T[:3, 2], center - T[:3, 3]), 0, atol=1e-9)
+    path = turntable.write_turntable(_model(n=200, degree=0), poses, cam, 0, "auto", tmp_path / "t.gif")
+    gif = Image.open(path)
+    assert gif.n_frames == 12 and gif.size[0] == turntable.MIN_WIDTH and gif.info.get("loop") == 0
