@@ -20,11 +20,12 @@ def test_info_lists_topics_counts_span_and_schemas(tmp_path):
     assert set(lines) >= {"/camera/camera0/color", "/camera/camera0/depth", "/tf", "/arm/arm0/joint_states",
                           "/events", "/tactile/tactile0/image"}
     assert lines["/camera/camera0/color"].split("│")[4].strip() == "4"
-    assert lines["/tf"].split("│")[4].strip() == "12"
+    assert lines["/tf"].split("│")[4].strip() == "4"  # base -> arm0/tcp of each arm state
+    assert lines["/camera/camera0/pose"].split("│")[4].strip() == "4"
     assert "foxglove.CompressedImage" in lines["/camera/camera0/color"]
     assert "status: complete" in res.output and "0.300 s" in res.output
     assert "nbs.Event (jsonschema)" in res.output
-    assert "metadata" not in res.output  # this session has no metadata records
+    assert "metadata: clock (2 keys)" in res.output  # only the writer's clock record
 
 
 def test_info_reports_truncation_and_recover_fixes_it(tmp_path):
@@ -32,7 +33,10 @@ def test_info_reports_truncation_and_recover_fixes_it(tmp_path):
     data = s.path.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) // 2])
-    with SessionReader(cut) as r:
+    # count as the CLI reads: skipping corrupt regions (its scan may find intact records after the torn
+    # chunk, depending on where the cut falls in the compressed bytes, which the wall-clock log times vary)
+    with SessionReader(cut, skip_corrupt=True) as r:
+        r.verify()
         recovered = r.recovered
     res = runner.invoke(app, ["record", "info", str(cut)], env={"COLUMNS": "200"})
     assert res.exit_code == 0, res.output
