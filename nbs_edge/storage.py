@@ -66,6 +66,15 @@ def _full_error(exc: BaseException, seen: OSError | None) -> OSError | None:
     return seen if seen is not None and seen.errno in _FULL else None
 
 
+def as_storage_full(exc: BaseException, path: str | Path, needed_bytes: int, what: str = "") -> StorageFullError | None:
+    """``exc`` as a :class:`StorageFullError` for ``path`` when a full disk is behind it, else None."""
+    if isinstance(exc, StorageFullError):
+        return exc
+    if _full_error(exc, None) is None:
+        return None
+    return StorageFullError(str(path), needed_bytes, free_bytes(Path(path).parent), what)
+
+
 def free_bytes(path: str | Path) -> int:
     """Bytes available to us on the file system holding ``path`` (or its nearest existing parent)."""
     p = Path(path).absolute()

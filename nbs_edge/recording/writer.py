@@ -31,6 +31,7 @@ from nbs_edge.errors import DataError
 from nbs_edge.hal.readings import ArmState, Provenance, RgbdFrame, TactileFrame
 from nbs_edge.recording import codec, topics
 from nbs_edge.recording.schemas import json_schema_data, protobuf_schema_data
+from nbs_edge.storage import as_storage_full
 
 if TYPE_CHECKING:
     from nbs_edge.recording.live import LiveSink
@@ -141,14 +142,25 @@ class SessionWriter:
                 self._mcap.finish()
                 self._file.flush()
                 os.fsync(self._file.fileno())
+            except OSError as exc:
+                full = as_storage_full(exc, self.path, self._pending, "finishing the session recording")
+                if full is None:
+                    raise
+                raise full from exc
             finally:
                 self._file.close()
         if self._flusher is not threading.current_thread():
             self._flusher.join(timeout=2.0)
 
     def _flush_locked(self) -> None:
-        self._mcap.flush()
-        os.fsync(self._file.fileno())
+        try:
+            self._mcap.flush()
+            os.fsync(self._file.fileno())
+        except OSError as exc:
+            full = as_storage_full(exc, self.path, self._pending, "flushing the session recording")
+            if full is None:
+                raise
+            raise full from exc
         if self._pending_msgs:
             self.flushes += 1
             self._pending = self._pending_msgs = 0

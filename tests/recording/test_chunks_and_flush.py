@@ -97,3 +97,54 @@ def test_a_crash_loses_at_most_the_last_flush_interval(tmp_path):
     must_have = sum(1 for t in written if t < t_snap - interval - 0.15)  # slack for a loaded CPU
     assert len(steps) >= must_have > 0
     assert 4 <= flushes <= 12  # about one flush per interval, not one per message
+
+
+def test_a_full_disk_at_a_flush_is_a_storage_full_error_naming_the_recording(tmp_path, monkeypatch):
+    import errno
+
+    import pytest
+
+    from nbs_edge.errors import StorageFullError
+    from nbs_edge.recording import writer as writer_module
+
+    path = tmp_path / "s.mcap"
+    w = SessionWriter(path)
+    w.write_json("/events", {"kind": "before"}, 1)
+    w.flush()
+    size_before = path.stat().st_size
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(writer_module.os, "fsync", full)
+    w.write_json("/events", {"kind": "during"}, 2)
+    with pytest.raises(StorageFullError, match="disk full: flushing the session recording") as info:
+        w.flush()
+    assert info.value.path == str(path) and info.value.free_bytes is not None and info.value.needed_bytes > 0
+    assert isinstance(info.value.__cause__, OSError) and info.value.__cause__.errno == errno.ENOSPC
+    monkeypatch.undo()
+    w.close()
+    assert path.stat().st_size >= size_before  # what was flushed before the failure is still there
+    assert [m["kind"] for _, m in SessionReader(path).json_messages("/events")][0] == "before"
+
+
+def test_an_unrelated_os_error_at_a_flush_stays_what_it_was(tmp_path, monkeypatch):
+    import errno
+
+    import pytest
+
+    from nbs_edge.errors import StorageFullError
+    from nbs_edge.recording import writer as writer_module
+
+    w = SessionWriter(tmp_path / "s.mcap")
+    w.write_json("/events", {"kind": "x"}, 1)
+
+    def broken(fd):
+        raise OSError(errno.EIO, "Input/output error")
+
+    monkeypatch.setattr(writer_module.os, "fsync", broken)
+    with pytest.raises(OSError) as info:
+        w.flush()
+    assert not isinstance(info.value, StorageFullError) and info.value.errno == errno.EIO
+    monkeypatch.undo()
+    w.close()
