@@ -143,10 +143,7 @@ class SessionWriter:
                 self._file.flush()
                 os.fsync(self._file.fileno())
             except OSError as exc:
-                full = as_storage_full(exc, self.path, self._pending, "finishing the session recording")
-                if full is None:
-                    raise
-                raise full from exc
+                self._raise_typed(exc, "finishing the session recording")
             finally:
                 self._file.close()
         if self._flusher is not threading.current_thread():
@@ -157,14 +154,18 @@ class SessionWriter:
             self._mcap.flush()
             os.fsync(self._file.fileno())
         except OSError as exc:
-            full = as_storage_full(exc, self.path, self._pending, "flushing the session recording")
-            if full is None:
-                raise
-            raise full from exc
+            self._raise_typed(exc, "flushing the session recording")
         if self._pending_msgs:
             self.flushes += 1
             self._pending = self._pending_msgs = 0
         self._last_flush = time.monotonic()
+
+    def _raise_typed(self, exc: OSError, what: str) -> None:
+        """Re-raise ``exc``: as a StorageFullError naming this file when the disk is full."""
+        full = as_storage_full(exc, self.path, self._pending, what)
+        if full is None:
+            raise exc
+        raise full from exc
 
     def _flush_loop(self) -> None:
         period = self.cfg.flush_interval_s
