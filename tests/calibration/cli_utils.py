@@ -19,7 +19,10 @@ EXAMPLE = ROOT / "examples" / "calibrate.toml"
 def calibrate(*args: str) -> tuple[Any, dict[str, Any] | None]:
     """(click result, the JSON object printed last on stdout or None)."""
     res = CliRunner().invoke(app, ["calibrate", *map(str, args)])
-    lines = [ln for ln in res.stdout.strip().splitlines() if ln.startswith("{")]
+    lines = [ln for ln in res.stdout.strip().splitlines() if ln.strip()]
+    if "--json" in args:  # stdout holds the JSON document alone (tables and progress go to stderr)
+        assert len(lines) <= 1 and all(ln.startswith("{") for ln in lines), res.stdout[-2000:]
+    lines = [ln for ln in lines if ln.startswith("{")]
     return res, (json.loads(lines[-1]) if lines else None)
 
 

@@ -83,7 +83,7 @@ def test_over_the_rms_threshold_reports_but_writes_only_with_force(folder, tmp_p
     res, js = calibrate("intrinsics", "--from", d, "--board", board, "--serial", "X", "--out", out,
                         "--max-rms", "0.001", "--json")
     assert res.exit_code == 1 and js is not None and not js["written"] and js["rms_px"] > 0.001
-    assert "pose-00" in res.stdout  # the per-view report is printed anyway
+    assert "pose-00" in res.stderr  # the per-view report is printed anyway (stderr: stdout holds the JSON)
     assert not out.exists() and not out.with_suffix(".png").exists()
     res, js = calibrate("intrinsics", "--from", d, "--board", board, "--serial", "X", "--out", out,
                         "--max-rms", "0.001", "--force", "--json")

@@ -19,6 +19,7 @@ from nbs_edge.cli.calibrate.common import (
     board_spec,
     collect_pose_views,
     emit_json,
+    err_console,
     exit_error,
     load_calibrate_config,
     open_rig,
@@ -45,7 +46,7 @@ def check_cmd(
     from nbs_edge.calibration.detect import detect_views
     from nbs_edge.calibration.pnp import check_views
 
-    console = Console()
+    console = err_console if as_json else Console()  # --json: stdout holds the JSON alone
     try:
         cfg = load_calibrate_config(config, mock)
         spec = board_spec(board, cfg, mock)

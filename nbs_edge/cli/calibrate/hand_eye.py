@@ -122,7 +122,7 @@ def hand_eye_cmd(
         result, names, skipped = _solve_hand_eye(pairs, failed, spec, camera)
     except NbsEdgeError as exc:
         raise exit_error(exc) from None
-    console = Console()
+    console = err_console if as_json else Console()  # --json: stdout holds the JSON alone
     t = Table(title=f"hand-eye over {result.poses} poses (board pose spread per OpenCV method)")
     for col in ("method", "translation mm", "rotation deg", "corners mm"):
         t.add_column(col, justify="right" if col != "method" else "left")

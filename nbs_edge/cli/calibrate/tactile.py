@@ -16,6 +16,7 @@ from nbs_edge.cli.calibrate.common import (
     MOCK_OPT,
     app,
     emit_json,
+    err_console,
     exit_error,
     json_bytes,
     load_calibrate_config,
@@ -50,7 +51,7 @@ def tactile_cmd(
 
     from nbs_edge.calibration import files, tactile
 
-    console = Console()
+    console = err_console if as_json else Console()  # --json: stdout holds the JSON alone
     try:
         cfg = load_calibrate_config(config, mock, tactile=True)
         images, offset, full_size, truth, old_radius = _tactile_frames(cfg, source, frames)
