@@ -149,6 +149,8 @@ async def run_main(main: Coroutine[Any, Any, Any], cleanup: list[CleanupStep], t
     finally:
         for sig in installed:
             loop.remove_signal_handler(sig)
+            if signals.names:  # the process is on its way out: a late signal must not undo a clean stop
+                signal.signal(sig, lambda signum, _frame: signals.received(signal.Signals(signum).name))
     if failures and outcome.exit_code == EXIT_OK:
         outcome = Outcome(EXIT_SIGNAL_TIMEOUT if outcome.signal else EXIT_CRITICAL,
                           outcome.reason + "; cleanup failed: " + "; ".join(failures), outcome.signal)

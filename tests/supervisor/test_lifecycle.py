@@ -7,6 +7,8 @@ import os
 import signal
 import time
 
+import pytest
+
 from nbs_edge.supervisor.lifecycle import EXIT_CRITICAL, EXIT_OK, CleanupStep, run_main
 
 
@@ -21,6 +23,15 @@ def steps(log: list[str], fail: str | None = None, hang: str | None = None) -> l
         return fn
 
     return [CleanupStep(n, make(n)) for n in ("stop_arm", "checkpoint", "close_recording", "close_devices")]
+
+
+@pytest.fixture(autouse=True)
+def keep_signal_handlers():
+    """run_main leaves a late-signal handler behind after a signal stop; give pytest its own back."""
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for sig, handler in saved.items():
+        signal.signal(sig, handler)
 
 
 def test_completion_runs_cleanup_in_order():
@@ -46,6 +57,21 @@ def test_sigterm_stops_cleanly_with_exit_zero():
     assert out.exit_code == EXIT_OK and out.signal == "SIGTERM"
     assert log[0] == "stop_arm" and len(log) == 4
     assert time.perf_counter() - t0 < 2
+
+
+def test_a_signal_after_cleanup_is_logged_and_ignored_not_a_traceback(caplog):
+    """Between the end of cleanup and the exit of the process, a late second signal used to meet the
+    default handlers again: KeyboardInterrupt (rc 130) or death by SIGTERM."""
+    async def main():
+        asyncio.get_running_loop().call_later(0.02, os.kill, os.getpid(), signal.SIGINT)
+        await asyncio.sleep(100)
+
+    out = asyncio.run(run_main(main(), steps([]), timeout_s=2))
+    assert out.signal == "SIGINT"
+    with caplog.at_level("WARNING"):
+        os.kill(os.getpid(), signal.SIGINT)  # the default handler would raise KeyboardInterrupt here
+        time.sleep(0.05)
+    assert "received SIGINT again: ignored" in caplog.text
 
 
 def test_critical_failure_stops_arm_first_and_exits_nonzero():
