@@ -351,6 +351,10 @@ class LossConfig(Section):
     normal: float = Field(0.1, ge=0)
     flatten: float = Field(0.0, ge=0)
     mask_bce: float = Field(0.1, ge=0)
+    # touch views (depth-only): L1 depth weighted by a Gaussian around the contact centre
+    touch_depth: float = Field(1.0, ge=0, description="weight of the touch depth L1 on touch views")
+    touch_sigma_px: float = Field(16.0, gt=0, description="touch depth weight: Gaussian of the pixel distance to "
+                                  "the contact centre, this sigma (touch camera pixels)")
 
 
 class LearningRates(Section):
@@ -507,6 +511,10 @@ class BudgetConfig(Section):
     move_timeout_s: float = Field(30.0, gt=0)
     step_soft_budget_s: float = Field(0.5, gt=0, description="a training step slower than this is an overrun")
     acquisition_budget_s: float = Field(60.0, gt=0, description="selection + move + capture + priors + add")
+    touch_selection_budget_s: float = Field(2.0, gt=0, description="anytime touch scoring returns the best so far")
+    touch_timeout_s: float = Field(90.0, gt=0, description="one guarded touch (standoff, approach, capture, "
+                                   "retract): cancelled (arm stopped) past this")
+    touch_round_budget_s: float = Field(180.0, gt=0, description="selection + touches tried + measure + record + add")
 
 
 class PoseCheckConfig(Section):
@@ -529,6 +537,11 @@ class SupervisorConfig(Section):
     heldout_views: int = Field(8, ge=0, le=10_000, description="twins only: held-out views, never trained on (<= 1e4)")
     out_dir: str = Field("runs", description="sessions are written under this folder")
     pose_check: PoseCheckConfig = Field(default_factory=PoseCheckConfig)
+    touches_to_add: int = Field(0, ge=0, le=10_000, description="touches added after the vision phase (0: none)")
+    select_touch_every: int = Field(100, gt=0, description="training steps between touch selections")
+    touch_failure: Literal["end_touches", "abort"] = Field(
+        "end_touches", description="a tactile sensor that fails during a touch (silent, bad frames): end the touch "
+        "phase and finish the run, or abort the run")
 
 
 class RecordingConfig(Section):

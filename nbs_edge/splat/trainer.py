@@ -3,7 +3,8 @@
 ``Trainer.step()`` is safe to call from a worker thread while other threads ``add_view`` /
 ``add_gaussians`` / ``snapshot`` (one re-entrant lock). A step that meets bad data (non-finite
 loss or gradient, a render error) raises ``DataError`` and leaves parameters, optimizer moments,
-densification statistics, RNG and step count exactly as they were.
+densification statistics, RNG and step count exactly as they were. A depth-only touch view gets its
+weighted depth L1 only (``splat.touch_loss``) and no camera correction; it densifies like any other.
 
 Threads: the trainer sets no process-wide thread count (entry points do, ``splat.threads``); its own
 kernel calls run with ``SplatConfig.raster_threads`` (``kernel.scoped_threads``).
@@ -29,6 +30,7 @@ from nbs_edge.splat.camera_opt import CameraCorrections
 from nbs_edge.splat.checkpoint import read_checkpoint, write_checkpoint
 from nbs_edge.splat.densify import DensifyStrategy
 from nbs_edge.splat.model import Gaussians
+from nbs_edge.splat.touch_loss import touch_depth_l1
 from nbs_edge.splat.views import TrainingView
 
 Callback = Callable[["Trainer", int], None]
@@ -157,7 +159,16 @@ class Trainer:
                 fn(self, result.step)
         return result
 
+    def _touch_losses(self, view: TrainingView, out) -> dict[str, Tensor]:
+        """The terms of a depth-only touch view: its weighted depth L1 (splat.touch_loss), nothing else."""
+        w = self.cfg.losses.touch_depth
+        if w <= 0:
+            return {}
+        return {"touch_depth": w * touch_depth_l1(out.depth_normalized, view.depth, view.valid_mask, view.depth_weight)}
+
     def _losses(self, view: TrainingView, index: int, out, step: int) -> dict[str, Tensor]:
+        if view.depth_only:  # a touch view: no image, mask, normal or camera terms
+            return self._touch_losses(view, out)
         w = self.cfg.losses
         terms: dict[str, Tensor] = {}
         rgb = out.color[..., :3]
@@ -223,7 +234,7 @@ class Trainer:
         index = self._next_view()
         view = self.views[index]
         cam = view.raster_camera
-        if self.cameras.enabled:
+        if self.cameras.enabled and not view.depth_only:  # a touch view's pose comes from the arm
             cam = type(cam)(viewmat=self.cameras.apply(index, cam.viewmat), K=cam.K, width=cam.width,
                             height=cam.height, near=cam.near, far=cam.far)
         background = self._background()

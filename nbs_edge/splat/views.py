@@ -39,9 +39,14 @@ class TrainingView:
     (globally aligned) depth, the Pearson target (falls back to ``depth``); normals: [H, W, 3]
     camera-frame target normals (else derived from ``depth``); object_mask: [H, W] {0, 1};
     valid_mask: [H, W] bool, pixels that count in the losses.
+
+    A touch view is depth-only (``image=None``, ``depth_only``): the touch camera's intrinsics, its
+    z-depth of the contact patch as ``depth`` (required), the patch as ``valid_mask`` and
+    ``depth_weight`` [H, W] >= 0, the per-pixel weight of its loss (``splat.touch_loss``). It has no
+    colour, mask or normal targets and no camera correction (its pose comes from the arm).
     """
 
-    image: Tensor
+    image: Tensor | None
     camera: PinholeCamera
     T_world_camera: np.ndarray
     depth: Tensor | None = None
@@ -50,6 +55,7 @@ class TrainingView:
     object_mask: Tensor | None = None
     valid_mask: Tensor | None = None
     name: str = "view"
+    depth_weight: Tensor | None = None
     _raster: RasterCamera | None = field(default=None, init=False, repr=False, compare=False)
     _normals_cache: tuple[Tensor, Tensor] | None = field(default=None, init=False, repr=False, compare=False)
     _ssim_cache: SsimTarget | None = field(default=None, init=False, repr=False, compare=False)
@@ -60,16 +66,21 @@ class TrainingView:
             raise DataError(f"{where}: camera must be a PinholeCamera, got {type(self.camera).__name__}")
         if self.camera.dist and any(d != 0 for d in self.camera.dist):
             raise DataError(f"{where}: camera has distortion {self.camera.dist}; undistort the image first")
-        self.image = _as_tensor(self.image, torch.float32)
         H, W = self.camera.height, self.camera.width
-        if self.image.dim() != 3 or self.image.shape[-1] != 3:
-            raise DataError(f"{where}: image must be [H, W, 3], got {tuple(self.image.shape)}")
-        if self.image.shape[0] == 0 or self.image.shape[1] == 0:
-            raise DataError(f"{where}: image is empty {tuple(self.image.shape)}")
-        if tuple(self.image.shape[:2]) != (H, W):
-            raise DataError(f"{where}: image {tuple(self.image.shape[:2])} != camera size {(H, W)}")
-        if not bool(torch.isfinite(self.image).all()):
-            raise DataError(f"{where}: image contains NaN or inf")
+        if self.image is None:
+            self._check_depth_only(where)
+        else:
+            self.image = _as_tensor(self.image, torch.float32)
+            if self.image.dim() != 3 or self.image.shape[-1] != 3:
+                raise DataError(f"{where}: image must be [H, W, 3], got {tuple(self.image.shape)}")
+            if self.image.shape[0] == 0 or self.image.shape[1] == 0:
+                raise DataError(f"{where}: image is empty {tuple(self.image.shape)}")
+            if tuple(self.image.shape[:2]) != (H, W):
+                raise DataError(f"{where}: image {tuple(self.image.shape[:2])} != camera size {(H, W)}")
+            if not bool(torch.isfinite(self.image).all()):
+                raise DataError(f"{where}: image contains NaN or inf")
+            if self.depth_weight is not None:
+                raise DataError(f"{where}: depth_weight is for depth-only (touch) views")
         T = np.asarray(self.T_world_camera, dtype=np.float64)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise DataError(f"{where}: T_world_camera must be a finite 4x4 pose")
@@ -81,11 +92,26 @@ class TrainingView:
         self.normals = self._map(self.normals, "normals", torch.float32, (H, W, 3), finite=True)
         self.object_mask = self._map(self.object_mask, "object_mask", torch.float32, (H, W), finite=True)
         self.valid_mask = self._map(self.valid_mask, "valid_mask", torch.bool, (H, W), finite=False)
+        self.depth_weight = self._map(self.depth_weight, "depth_weight", torch.float32, (H, W), finite=True)
+        if self.depth_weight is not None and bool((self.depth_weight < 0).any()):
+            raise DataError(f"{where}: depth_weight has negative values")
         for name in ("depth", "mono_depth"):
             d = getattr(self, name)
             if d is not None:
                 # NaN/inf depth means "no reading": store it as 0, the project's convention
                 setattr(self, name, torch.where(torch.isfinite(d), d, torch.zeros_like(d)))
+
+    def _check_depth_only(self, where: str) -> None:
+        if self.depth is None:
+            raise DataError(f"{where}: a depth-only (touch) view needs a depth target")
+        for name in ("mono_depth", "normals", "object_mask"):
+            if getattr(self, name) is not None:
+                raise DataError(f"{where}: a depth-only (touch) view has no {name}")
+
+    @property
+    def depth_only(self) -> bool:
+        """A touch view: depth supervision only (no image)."""
+        return self.image is None
 
     def _map(self, x: Tensor | np.ndarray | None, name: str, dtype: torch.dtype, shape: tuple[int, ...],
              finite: bool) -> Tensor | None:
@@ -152,7 +178,7 @@ class TrainingView:
                   "cx": float(c.cx), "cy": float(c.cy), "dist": [float(d) for d in c.dist]}
         out: dict = {"name": self.name, "camera": camera,
                      "T_world_camera": torch.from_numpy(self.T_world_camera.copy()), "image": self.image}
-        for key in ("depth", "mono_depth", "normals", "object_mask", "valid_mask"):
+        for key in ("depth", "mono_depth", "normals", "object_mask", "valid_mask", "depth_weight"):
             out[key] = getattr(self, key)
         return out
 
@@ -161,7 +187,8 @@ class TrainingView:
         return cls(image=d["image"], camera=PinholeCamera.from_dict(d["camera"]),
                    T_world_camera=d["T_world_camera"].numpy(), depth=d.get("depth"),
                    mono_depth=d.get("mono_depth"), normals=d.get("normals"),
-                   object_mask=d.get("object_mask"), valid_mask=d.get("valid_mask"), name=str(d.get("name", "view")))
+                   object_mask=d.get("object_mask"), valid_mask=d.get("valid_mask"), name=str(d.get("name", "view")),
+                   depth_weight=d.get("depth_weight"))
 
 
 # --------------------------------------------------------------------------- synthetic scenes (tests, benchmarks)
