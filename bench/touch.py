@@ -39,6 +39,7 @@ from nbs_edge.splat.model import Gaussians
 from nbs_edge.splat.types import RasterCamera
 from nbs_edge.touch.candidates import TouchPlanner, object_probability, object_surface
 from nbs_edge.touch.selection import DEPTH_ONLY, FisherTouchStrategy
+from nbs_edge.touch.supervision import z_to_normal_quats
 
 TARGET_S = 1.0
 
@@ -52,14 +53,6 @@ def git_commit() -> str:
         return out + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
-
-
-def z_to_normal_quats(normals: np.ndarray) -> np.ndarray:
-    """wxyz quaternions [N, 4] rotating the local z axis onto each unit normal [N, 3]."""
-    n = normals / np.linalg.norm(normals, axis=1, keepdims=True)
-    q = np.stack([1.0 + n[:, 2], -n[:, 1], n[:, 0], np.zeros(len(n))], axis=1)
-    q[n[:, 2] < -1 + 1e-9] = [0.0, 1.0, 0.0, 0.0]
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
 def sample_mesh(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator

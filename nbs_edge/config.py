@@ -593,6 +593,11 @@ class TouchConfig(Section):
     max_radius_frac: float = Field(0.85, gt=0, le=1, description="tactile points within this fraction of the image "
                                    "circle radius (the gel rim is unreliable)")
     mesh_max_edge_m: float = Field(0.002, gt=0, description="mesh triangles with a longer edge are dropped")
+    gaussian_spacing_m: float = Field(0.001, gt=0, description="Gaussians added at a touch: one per voxel this size")
+    gaussian_knn: int = Field(3, gt=0, description="... their scale: mean distance to this many nearest of them")
+    gaussian_flatness: float = Field(0.2, gt=0, le=1, description="... the scale along the surface normal, relative")
+    gaussian_opacity: float = Field(0.9, gt=0, lt=1, description="... their initial opacity")
+    gaussian_object_logit: float = Field(4.0, description="... their object-mask logit (a touch is on the object)")
 
     @field_validator("max_speed_m_s")
     @classmethod

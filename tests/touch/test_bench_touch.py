@@ -1,21 +1,10 @@
-"""The helpers of bench.touch: disc orientation and area-uniform mesh sampling."""
+"""The helpers of bench.touch: area-uniform mesh sampling."""
 
 from __future__ import annotations
 
 import numpy as np
-import torch
 
-from bench.touch import sample_mesh, z_to_normal_quats
-from nbs_edge.splat.project import quat_to_rotmat
-
-
-def test_quaternions_turn_z_onto_the_normals():
-    rng = np.random.default_rng(0)
-    n = rng.normal(size=(200, 3))
-    n[0], n[1], n[2] = [0, 0, 1], [0, 0, -1], [1e-12, 0, -1]
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    R = quat_to_rotmat(torch.tensor(z_to_normal_quats(n))).numpy()
-    np.testing.assert_allclose(R[:, :, 2], n, atol=1e-9)
+from bench.touch import sample_mesh
 
 
 def test_mesh_samples_lie_on_the_faces_with_their_normals():
