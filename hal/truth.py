@@ -11,6 +11,8 @@ The supervisor and the CLI tools ask ``rig.truth`` and get real answers (twins) 
 - ``candidate_pool()``: the only camera poses the rig can reach (a replayed capture), or None.
 - ``heldout_views(n, seed)``: evaluation views that are never trained on.
 - ``touch_truth()``: the world's surface for the touch stage's metrics, or None.
+- ``tactile_depth(sensor)``: the twin's simulated DenseTact depth network for that tactile device (an
+  object following ``nbs_edge.touch.depth_model.TactileDepth``), or None: a real sensor needs its model file.
 - ``calibration()``: what calibration is checked against (true lens, hand-eye, board, gel), or None.
 """
 
@@ -72,6 +74,8 @@ class GroundTruth(Protocol):
 
     def touch_truth(self) -> TouchTruth | None: ...
 
+    def tactile_depth(self, sensor: Any) -> Any | None: ...
+
     def calibration(self) -> dict[str, Any] | None: ...
 
 
@@ -93,6 +97,9 @@ class NoTruth:
         return []
 
     def touch_truth(self) -> TouchTruth | None:
+        return None
+
+    def tactile_depth(self, sensor: Any) -> Any | None:
         return None
 
     def calibration(self) -> dict[str, Any] | None:

@@ -29,6 +29,7 @@ from nbs_edge.sims.replay_base import replay_path
 from nbs_edge.sims.replay_session import ReplaySession
 from nbs_edge.sims.sensor_masks import SimMaskGenerator
 from nbs_edge.sims.sensor_mono import SimMonoDepth
+from nbs_edge.sims.sim_tactile import SimTactile, SimTactileDepth
 from nbs_edge.sims.view_truth import ViewTruth
 from nbs_edge.sims.world import SimWorld
 
@@ -94,6 +95,10 @@ class SimTruth:
         targets = [o for o in scene.objects if o.is_target]
         obj_pts = sample(targets, scene.seed + 1)[0] if targets else np.zeros((0, 3))
         return TouchTruth(pts, nrm, obj_pts)
+
+    def tactile_depth(self, sensor: Any) -> SimTactileDepth | None:
+        """The simulated depth network of a SimTactile twin (None for any other tactile device)."""
+        return sensor.depth_model() if isinstance(sensor, SimTactile) else None
 
     def calibration(self) -> dict[str, Any]:
         """True lens, true hand-eye, board pose and gel circle of the sim world."""
@@ -166,6 +171,10 @@ class ReplayTruth:
         return out
 
     def touch_truth(self) -> TouchTruth | None:
+        return None
+
+    def tactile_depth(self, sensor: Any) -> None:
+        """A replayed tactile stream is run through its configured depth model file."""
         return None
 
     def calibration(self) -> dict[str, Any] | None:

@@ -15,6 +15,8 @@ from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.JointState_pb2 import JointState
 from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
+from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
@@ -143,6 +145,43 @@ def decode_raw(data: bytes, what: str = "RawImage") -> tuple[np.ndarray, str, st
     arr = np.ascontiguousarray(rows).view(dtype).reshape((msg.height, msg.width, channels))
     arr = arr[..., 0] if channels == 1 else arr
     return arr.astype(np.dtype(dtype).newbyteorder("="), copy=False), msg.encoding, msg.frame_id
+
+
+POINT_FIELDS = ("x", "y", "z")
+NORMAL_FIELDS = ("nx", "ny", "nz")
+
+
+def encode_point_cloud(points: np.ndarray, frame_id: str, t_ns: int, normals: np.ndarray | None = None) -> bytes:
+    """PointCloud of float32 x, y, z [N, 3] (and nx, ny, nz [N, 3]) per point, in ``frame_id`` (identity pose)."""
+    cols = [np.asarray(points, dtype=np.float64)]
+    if normals is not None:
+        cols.append(np.asarray(normals, dtype=np.float64))
+    for c in cols:
+        if c.ndim != 2 or c.shape[1] != 3 or len(c) != len(cols[0]) or not np.all(np.isfinite(c)):
+            raise DataError(f"{frame_id}: point cloud points/normals must be finite [N, 3] of one N, got "
+                            f"{[x.shape for x in cols]}")
+    names = POINT_FIELDS + (NORMAL_FIELDS if normals is not None else ())
+    data = np.ascontiguousarray(np.concatenate(cols, axis=1), dtype="<f4")
+    fields = [PackedElementField(name=n, offset=4 * i, type=PackedElementField.FLOAT32) for i, n in enumerate(names)]
+    msg = PointCloud(frame_id=frame_id, point_stride=4 * len(names), fields=fields, data=data.tobytes())
+    msg.pose.orientation.w = 1.0
+    _stamp(msg, t_ns)
+    return msg.SerializeToString()
+
+
+def decode_point_cloud(data: bytes, what: str = "PointCloud") -> tuple[dict[str, np.ndarray], str]:
+    """({field name: [N] float32}, frame_id) of a PointCloud whose fields are all FLOAT32."""
+    msg = _parse(PointCloud, data, what)
+    stride = msg.point_stride
+    if stride <= 0 or len(msg.data) % stride:
+        raise DataError(f"{what}: {len(msg.data)} bytes are not a whole number of {stride}-byte points")
+    raw = np.frombuffer(msg.data, np.uint8).reshape(-1, stride)
+    out = {}
+    for f in msg.fields:
+        if f.type != PackedElementField.FLOAT32 or f.offset + 4 > stride:
+            raise DataError(f"{what}: field {f.name!r} is not a FLOAT32 inside the {stride}-byte point")
+        out[f.name] = np.ascontiguousarray(raw[:, f.offset:f.offset + 4]).view("<f4").reshape(-1).astype(np.float32)
+    return out, msg.frame_id
 
 
 def encode_depth(depth_m: np.ndarray, encoding: str, frame_id: str, t_ns: int) -> bytes:

@@ -10,12 +10,13 @@ from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
+from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from mcap_protobuf.schema import build_file_descriptor_set
 
 PROTOBUF_TYPES: dict[str, type] = {
     cls.DESCRIPTOR.full_name: cls
-    for cls in (CameraCalibration, CompressedImage, FrameTransform, JointStates, RawImage)
+    for cls in (CameraCalibration, CompressedImage, FrameTransform, JointStates, PointCloud, RawImage)
 }
 
 

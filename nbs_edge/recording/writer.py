@@ -260,6 +260,13 @@ class SessionWriter:
         t = time.monotonic_ns() if t_ns is None else int(t_ns)
         self._write(topic, "foxglove.RawImage", codec.encode_raw(array, frame_id, t), t, t, seq)
 
+    def write_point_cloud(self, topic: str, points: np.ndarray, t_ns: int | None = None,
+                          frame_id: str = topics.BASE_FRAME, normals: np.ndarray | None = None, seq: int = 0) -> None:
+        """A PointCloud (float32 x, y, z [N, 3], optional nx, ny, nz) in ``frame_id`` (default the base frame).
+        t_ns defaults to now (monotonic)."""
+        t = time.monotonic_ns() if t_ns is None else int(t_ns)
+        self._write(topic, "foxglove.PointCloud", codec.encode_point_cloud(points, frame_id, t, normals), t, t, seq)
+
     def write_json(self, topic: str, obj: dict[str, Any], t_ns: int | None = None,
                    schema_name: str = "nbs.Event", schema: dict[str, Any] | None = None, seq: int = 0) -> None:
         """A JSON message (our events, selection scores, metrics...). t_ns defaults to now (monotonic)."""
