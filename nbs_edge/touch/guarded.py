@@ -15,8 +15,10 @@ Outcomes (:class:`TouchOutcome`): ``contact`` (frame and radial depth at rest, d
 pose), ``no_contact`` (the full travel ran without contact; retracted), ``early_contact`` (contact
 during the standoff move or already at the standoff; stopped, backed off ``standoff_m``). A tactile
 sensor silent for ``sensor_timeout_s`` during a monitored move stops the arm and raises
-:class:`TactileSilentError` (during the approach after retracting to the standoff); a bad frame
-does the same with its DataError; an arm fault propagates without another move. Cancelling the
+:class:`TactileSilentError` (during the approach after retracting to the standoff), and so does one
+silent for ``frame_timeout_s`` while a reference or capture frame is awaited; a bad frame does the
+same with its DataError; a failure at the capture retracts first; an arm fault propagates without
+another move. Cancelling the
 routine stops the arm first. Frames for the reference and the capture are taken after the arm has
 arrived or stopped (waiting at most ``frame_timeout_s``; the arm is at rest then).
 
@@ -168,7 +170,7 @@ class GuardedTouch:
         check_plan(plan, self.cfg, self.workspace, self.max_cartesian_speed, self.T_tcp_tactile)
         cfg = self.cfg
         start = (await self.arm.state()).T_base_tcp
-        first = await self.tactile.read(cfg.frame_timeout_s)
+        first = await self._read(cfg.frame_timeout_s)
         meter0 = ContactMeter(self.depth, first, cfg)
         self._phase("standoff")
         early = await self._monitored(self.arm.move_to_pose(plan.T_base_tcp_standoff, self.move_timeout_s), meter0,
@@ -186,26 +188,33 @@ class GuardedTouch:
         hit = await self._monitored(self.arm.move_linear(plan.T_base_tcp_end, plan.speed_m_s, timeout), meter,
                                     plan.T_base_tcp_standoff)
         out = TouchOutcome("no_contact", reference, meter.reference_depth)
-        if hit is None:
-            out.events.append(f"no contact within {plan.travel_m * 1e3:.1f} mm of travel")
-        else:
-            self._phase("capture")
-            state = await self.arm.state()
-            frame = await self._frame_after(time.monotonic_ns())
-            deformation, radial = await asyncio.to_thread(meter.measure, frame)
-            out.frame, out.radial_depth, out.deformation_m, out.T_base_tcp = frame, radial, deformation, state.T_base_tcp
-            out.travel_m = float((state.T_base_tcp[:3, 3] - plan.T_base_tcp_standoff[:3, 3]) @ plan.approach)
-            if deformation > cfg.contact_threshold:
-                out.status = "contact"
+        try:  # whatever the capture meets (a silent sensor, a bad frame), the arm retracts to the standoff
+            if hit is None:
+                out.events.append(f"no contact within {plan.travel_m * 1e3:.1f} mm of travel")
             else:
-                out.events.append(f"contact seen at {hit.deformation * 1e3:.2f} mm lost at rest "
-                                  f"({deformation * 1e3:.2f} mm)")
-            if deformation > cfg.max_press_depth_m:
-                out.press_limit_exceeded = True
-                out.events.append(f"press {deformation * 1e3:.2f} mm beyond touch.max_press_depth_m "
-                                  f"{cfg.max_press_depth_m * 1e3:.2f} mm")
-        await self._retract(plan)
+                await self._capture(out, meter, hit, plan)
+        finally:
+            await self._retract(plan)
         return out
+
+    async def _capture(self, out: TouchOutcome, meter: ContactMeter, hit: _Contact, plan: TouchPlan) -> None:
+        """Frame, radial depth, deformation and arm pose at rest in contact, into ``out``."""
+        cfg = self.cfg
+        self._phase("capture")
+        state = await self.arm.state()
+        frame = await self._frame_after(time.monotonic_ns())
+        deformation, radial = await asyncio.to_thread(meter.measure, frame)
+        out.frame, out.radial_depth, out.deformation_m, out.T_base_tcp = frame, radial, deformation, state.T_base_tcp
+        out.travel_m = float((state.T_base_tcp[:3, 3] - plan.T_base_tcp_standoff[:3, 3]) @ plan.approach)
+        if deformation > cfg.contact_threshold:
+            out.status = "contact"
+        else:
+            out.events.append(f"contact seen at {hit.deformation * 1e3:.2f} mm lost at rest "
+                              f"({deformation * 1e3:.2f} mm)")
+        if deformation > cfg.max_press_depth_m:
+            out.press_limit_exceeded = True
+            out.events.append(f"press {deformation * 1e3:.2f} mm beyond touch.max_press_depth_m "
+                              f"{cfg.max_press_depth_m * 1e3:.2f} mm")
 
     async def _retract(self, plan: TouchPlan) -> None:
         self._phase("retract")
@@ -231,10 +240,18 @@ class GuardedTouch:
                                        self._linear_timeout(dist, self.cfg.retract_speed_m_s))
         return out
 
+    async def _read(self, timeout_s: float) -> TactileFrame:
+        """The next tactile frame; TactileSilentError when none comes within ``timeout_s`` (arm at rest)."""
+        try:
+            return await self.tactile.read(timeout_s)
+        except DeviceTimeoutError as exc:
+            raise TactileSilentError(f"tactile '{getattr(self.tactile, 'device_id', 'tactile')}': no frame for "
+                                     f"{timeout_s:.2f} s with the arm at rest") from exc
+
     async def _frame_after(self, t_ns: int) -> TactileFrame:
         """The first frame that arrived at or after ``t_ns`` (monotonic), each wait bounded by ``frame_timeout_s``."""
         while True:
-            frame = await self.tactile.read(self.cfg.frame_timeout_s)
+            frame = await self._read(self.cfg.frame_timeout_s)
             if frame.provenance.t_host_ns >= t_ns:
                 return frame
 

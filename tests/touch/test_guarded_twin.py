@@ -10,6 +10,7 @@ import pytest
 
 from nbs_edge import registry
 from nbs_edge.config import NbsConfig
+from nbs_edge.errors import DataError
 from nbs_edge.geometry import inverse
 from nbs_edge.sims import meshes
 from nbs_edge.sims.scenes import Scene, SceneObject, Texture, cell_objects
@@ -282,3 +283,54 @@ def test_plan_from_the_planner_has_the_configured_overtravel():
     assert gel[2, 3] - rig.cfg.touch.gel_radius_m == pytest.approx(TOP + rig.cfg.touch.standoff_m)
     assert np.allclose(inverse(plan.T_base_tcp_standoff) @ plan.T_base_tcp_end,
                        np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.03], [0, 0, 0, 1]]), atol=1e-12)
+
+
+class NanAfter:
+    """A depth model that starts returning NaN once ``bad`` is set (a network failing mid-touch)."""
+
+    def __init__(self, model):
+        self.model, self.bad = model, False
+        self.needs_reference = model.needs_reference
+
+    def predict(self, frame, reference=None):
+        d = self.model.predict(frame, reference)
+        return np.full_like(d, np.nan) if self.bad else d
+
+
+def test_a_bad_frame_at_the_capture_retracts_before_the_error():
+    rig = Rig()
+
+    async def scenario():
+        async with rig.arm, rig.tactile:
+            depth = NanAfter(rig.tactile.depth_model())
+
+            def hook(name):
+                if name == "capture":
+                    depth.bad = True
+
+            a = rig.cfg.arm
+            guard = GuardedTouch(rig.arm, rig.tactile, depth, rig.cfg.touch, a.workspace, a.max_cartesian_speed_m_s,
+                                 on_phase=hook)
+            plan = rig.plan(TOP)
+            with pytest.raises(DataError, match="NaN"):
+                await guard.run(plan)
+            return plan, (await rig.arm.state()).T_base_tcp, (await asyncio.to_thread(rig.world.touch)).in_contact
+
+    plan, final, touching = run(scenario())
+    assert np.linalg.norm(final[:3, 3] - plan.T_base_tcp_standoff[:3, 3]) < 1e-3 and not touching
+
+
+def test_a_sensor_silent_at_rest_is_a_tactile_silent_error_before_any_motion():
+    rig = Rig()
+
+    async def scenario():
+        async with rig.arm, rig.tactile:
+            q0 = rig.arm.joint_positions.copy()
+            rig.tactile.go_silent()
+            await asyncio.sleep(0.1)
+            with pytest.raises(TactileSilentError, match="at rest"):
+                await rig.touch().run(rig.plan(TOP))
+            return q0, rig.arm.joint_positions
+
+    q0, q1 = run(scenario())
+    assert np.allclose(q0, q1)
