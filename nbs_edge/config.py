@@ -567,8 +567,14 @@ class TouchConfig(Section):
     min_spacing_m: float = Field(0.004, ge=0, description="candidate surface points at least this far apart")
     gel_radius_m: float = Field(0.015, gt=0, description="radius of the gel hemisphere (tip = centre + r * axis)")
     standoff_m: float = Field(0.02, gt=0, description="pre-touch pose: gel tip this far from the expected surface")
+    clearance_m: float = Field(0.06, ge=0, description="the arm arrives at (joint space) and leaves from a pose this "
+                               "far beyond the standoff along the normal, moving straight between the two")
+    press_m: float = Field(0.0015, ge=0, description="after the approach stops at contact, press this much further "
+                           "(at press_speed_m_s, within max_overtravel_m and max_press_depth_m) before the capture")
+    press_speed_m_s: float = Field(0.005, gt=0, description="speed of that press")
     approach_speed_m_s: float = Field(0.01, gt=0, description="speed of the guarded approach along the normal")
     retract_speed_m_s: float = Field(0.02, gt=0, description="speed of the retract to the standoff pose")
+    transfer_speed_m_s: float = Field(0.03, gt=0, description="speed between the clearance and standoff poses")
     max_speed_m_s: float = Field(0.05, gt=0, validate_default=True, description="no touch motion is sent faster than this")
     max_overtravel_m: float = Field(0.01, gt=0, description="the approach ends at most this far past the surface")
     contact_threshold: float = Field(5e-4, gt=0, description="contact = gel deformation above this (m)")
@@ -583,6 +589,8 @@ class TouchConfig(Section):
     move_timeout_margin_s: float = Field(2.0, gt=0, description="touch move timeout = duration * 1.5 + this")
     table_clearance_m: float = Field(0.01, ge=0, description="gel at contact at least this far above the table")
     roll_samples: int = Field(4, gt=0, description="rolls about the gel axis tried for reachability")
+    max_attempts: int = Field(4, gt=0, description="candidates tried down the ranking (no contact, early contact, "
+                              "refused) before a touch round gives up")
     camera_size_px: int = Field(64, gt=0, description="touch camera: square image side (px)")
     camera_fov_deg: float = Field(45.0, gt=0, lt=180, description="touch camera: field of view")
     camera_offset_m: float = Field(0.03, gt=0, description="touch camera behind the gel centre along its axis (m)")
@@ -602,7 +610,7 @@ class TouchConfig(Section):
     @field_validator("max_speed_m_s")
     @classmethod
     def _speeds_below_cap(cls, v: float, info) -> float:
-        for name in ("approach_speed_m_s", "retract_speed_m_s"):
+        for name in ("approach_speed_m_s", "retract_speed_m_s", "transfer_speed_m_s", "press_speed_m_s"):
             if name in info.data and info.data[name] > v:
                 raise ValueError(f"{name} ({info.data[name]}) exceeds max_speed_m_s ({v})")
         return v

@@ -9,7 +9,7 @@ recorded after it. A restore that fails changes no file.
 from __future__ import annotations
 
 import asyncio
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -25,8 +25,15 @@ from nbs_edge.splat.views import TrainingView
 from nbs_edge.supervisor.acquisition import Acquisition
 from nbs_edge.supervisor.events import Event
 from nbs_edge.supervisor.policies import CriticalFailure
-from nbs_edge.supervisor.session import RecordedView, read_state, recorded_views
+from nbs_edge.supervisor.session import (
+    RecordedTouch,
+    RecordedView,
+    read_state,
+    recorded_touches,
+    recorded_views,
+)
 from nbs_edge.supervisor.state import RunState
+from nbs_edge.touch.supervision import contact_gaussians
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,6 +130,20 @@ def _load_trainer(run: RunState) -> tuple[Trainer, dict, Path] | None:
     return None
 
 
+def _recorded_touches(run: RunState) -> list[RecordedTouch]:
+    """Every touch in the session's earlier recordings, in order (none unless the run makes touches)."""
+    cfg = run.cfg
+    if not cfg.supervisor.touches_to_add:
+        return []
+    out: list[RecordedTouch] = []
+    for path in run.paths.recordings():
+        try:
+            out += recorded_touches(path, cfg.tactile.id, cfg.train.losses.touch_sigma_px)
+        except DataError as exc:
+            run.events.emit(Event("fallback", "resume", f"{path.name}: unreadable, its touches skipped: {exc}"))
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class ResumePlan:
     """What a resume found, read before this run opens its own recording (so a failed one writes nothing)."""
@@ -130,12 +151,34 @@ class ResumePlan:
     state: dict
     loaded: tuple[Trainer, dict, Path] | None  # (trainer, schedule, checkpoint file), None: no checkpoint yet
     recorded: list[RecordedView]
+    touches: list[RecordedTouch] = field(default_factory=list)
 
 
 def plan_resume(run: RunState) -> ResumePlan:
-    """Read state.json, the checkpoint (falling back to prev.pt) and every recorded view (blocking)."""
+    """Read state.json, the checkpoint (falling back to prev.pt), every recorded view and touch (blocking)."""
     state = read_state(run.paths)
-    return ResumePlan(state, _load_trainer(run), _recorded(run))
+    return ResumePlan(state, _load_trainer(run), _recorded(run), _recorded_touches(run))
+
+
+def _restore_touches(run: RunState, trainer: Trainer, plan: ResumePlan, schedule: dict) -> int:
+    """Touches recorded after the checkpoint join again (view and contact Gaussians); returns how many."""
+    have = {v.name for v in trainer.views}
+    touch_steps = list(schedule.get("touch_steps", plan.state.get("touch_steps", [])))
+    recovered = 0
+    for t in plan.touches:
+        if t.view.name not in have:
+            g = contact_gaussians(t.seeds, trainer.model, run.cfg.touch)
+            trainer.add_view(t.view)
+            trainer.add_gaussians(g.means, g.scales, g.quats, g.opacities, g.colors, g.extras)
+            have.add(t.view.name)
+            touch_steps.append(max(t.step, trainer.step_count))
+            recovered += 1
+        run.stats.touch_points.append(t.seeds.points.mean(axis=0).tolist())
+        run.stats.touch_normals.append((-np.asarray(t.info["T_base_sensor"])[:3, 2]).tolist())
+    run.stats.touch_steps = touch_steps
+    run.next_touch = max(int(schedule.get("next_touch", plan.state.get("next_touch", 0))),
+                         sum(1 for v in trainer.views if v.depth_only))
+    return recovered
 
 
 async def restore(run: RunState, acq: Acquisition, plan: ResumePlan) -> None:
@@ -160,12 +203,15 @@ async def restore(run: RunState, acq: Acquisition, plan: ResumePlan) -> None:
             recovered += 1
             if r.kind == "nbv":
                 view_steps.append(max(r.step, trainer.step_count))
+    recovered_touches = _restore_touches(run, trainer, plan, schedule)
     run.trainer = trainer
     run.stats.view_steps = view_steps
-    run.next_index = max(int(schedule.get("next_index", state.get("next_index", 0))), len(trainer.views))
-    for v in trainer.views:
+    run.next_index = max(int(schedule.get("next_index", state.get("next_index", 0))),
+                         sum(1 for v in trainer.views if not v.depth_only))
+    for v in (v for v in trainer.views if not v.depth_only):
         (run.stats.initial_positions if v.name.startswith("init") else run.stats.chosen_positions).append(
             v.T_world_camera[:3, 3].tolist())
     run.events.emit(Event("resumed", "session", f"step {trainer.step_count}, {len(trainer.views)} views "
-                          f"({recovered} recovered from the recording)",
-                          {"step": trainer.step_count, "recovered_views": recovered}))
+                          f"({recovered} recovered from the recording, {recovered_touches} touches)",
+                          {"step": trainer.step_count, "recovered_views": recovered,
+                           "recovered_touches": recovered_touches}))

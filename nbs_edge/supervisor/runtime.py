@@ -34,6 +34,7 @@ from nbs_edge.supervisor.policies import CriticalFailure
 from nbs_edge.supervisor.session import SessionPaths
 from nbs_edge.supervisor.state import RunState, RunStats
 from nbs_edge.supervisor.status import StatusDisplay
+from nbs_edge.supervisor.touch_stage import TouchStage, touch_depth_model, touch_schedule
 from nbs_edge.supervisor.training_thread import TrainingThread
 
 log = logging.getLogger("nbs_edge.supervisor")
@@ -60,6 +61,7 @@ class Supervisor:
         self.metrics: dict[str, Any] = {}
         self.config_source = config_source
         self._resume_plan: bootstrap.ResumePlan | None = None
+        self.touch: TouchStage | None = None
 
     # the run's parts, for tests and benchmarks
     arm = property(lambda self: self.rig.arm if self.rig is not None else None)
@@ -101,6 +103,7 @@ class Supervisor:
         if self.rig is None:  # config errors and absent devices fail here, before anything moves
             self.rig = registry.build_rig(self.cfg)
         run = self.state = RunState(self.cfg, self.paths, self.rig, self.events, self.config_source)
+        touch_depth = touch_depth_model(self.cfg, self.rig) if self.cfg.supervisor.touches_to_add else None
         for dev in self.rig.devices:  # what devices notice on their own (a feedback link re-opened) -> /events
             if hasattr(dev, "set_notice_sink"):
                 dev.set_notice_sink(self._notice_sink(dev))
@@ -114,6 +117,8 @@ class Supervisor:
         run.pipeline = await asyncio.to_thread(PriorPipeline.from_config, self.cfg.priors, *(
             (models.mono_depth, models.masks, models.object_masker) if models is not None else ()))
         self.acquisition = Acquisition(run)
+        if touch_depth is not None:
+            self.touch = TouchStage(run, self.acquisition.candidates.generator.kin, touch_depth)
         self.notifier.ready("devices up; " + ("resuming" if self.resume else "initial views"))
         try:
             async with asyncio.TaskGroup() as tg:
@@ -162,6 +167,10 @@ class Supervisor:
         assert self.acquisition is not None
         await self.acquisition.round(k)
 
+    async def _touch_round(self, k: int) -> None:
+        assert self.touch is not None
+        await self.touch.round(k)
+
     async def _train_and_acquire(self) -> None:
         run, cfg = self.state, self.cfg
         assert run is not None and run.trainer is not None
@@ -169,20 +178,24 @@ class Supervisor:
         thread = run.thread = TrainingThread(run.trainer.step, total, start_step=run.trainer.step_count,
                                              on_step=self._on_step)
         selection_steps = [min(total - 1, sup.select_every * (k + 1)) for k in range(sup.views_to_add)]
-        # training may run ahead of a pending acquisition only up to the next selection point, so a
-        # slow acquisition delays the schedule instead of leaving a view untrained at the end
-        caps = selection_steps[1:] + [total]
-        pending = [k for k in range(len(selection_steps)) if k >= len(run.stats.view_steps)]
+        # the pending rounds: views first, then touches (touch_stage.py), each at its selection step
+        rounds = [(s, k, self._acquisition_round) for k, s in enumerate(selection_steps)
+                  if k >= len(run.stats.view_steps)]
+        rounds += [(s, j, self._touch_round) for j, s in enumerate(touch_schedule(cfg))
+                   if j >= len(run.stats.touch_steps)]
+        # training may run ahead of a pending round only up to the next selection point, so a slow
+        # acquisition delays the schedule instead of leaving a view untrained at the end
+        caps = [s for s, _, _ in rounds[1:]] + [total]
         with StatusDisplay(self, total) as status:
             self._status = status
-            thread.set_max_steps(caps[pending[0]] if pending else total)
+            thread.set_max_steps(caps[0])
             thread.start()
-            for k in pending:
-                await self._wait_for_step(selection_steps[k])
-                if k == 0 and run.stats.initial_eval is None:
+            for i, (at_step, k, do_round) in enumerate(rounds):
+                await self._wait_for_step(at_step)
+                if do_round == self._acquisition_round and k == 0 and run.stats.initial_eval is None:
                     run.stats.initial_eval = await finish.evaluate_heldout(run)
-                await self._acquisition_round(k)
-                thread.set_max_steps(caps[k + 1] if k + 1 < len(caps) else total)
+                await do_round(k)
+                thread.set_max_steps(caps[i + 1] if i + 1 < len(caps) else total)
             thread.set_max_steps(total)
             await self._wait_for_step(total)
             self._status = None

@@ -15,8 +15,13 @@ Every added view is recorded with the data the trainer used, so a killed run can
 added after its last checkpoint: the frame (``/camera/<id>/...``), the per-mask aligned depth and
 the globally aligned depth (``/priors/<id>/depth``, ``/priors/<id>/depth_global``, 32FC1), the
 object mask (``/priors/<id>/object_mask``, mono8) and a ``/views`` record joining them by sequence
-(with the view's kind and the training step it joined at). No secret is ever written here: resume
-takes the arm's credentials from the environment or from the original config file.
+(with the view's kind and the training step it joined at). Every added touch likewise: the tactile frame
+(``/tactile/<id>/image``), its radial depth and no-contact reference (``/tactile/<id>/radial_depth``,
+``.../reference_depth``, 32FC1), the touch-camera depth and valid mask (``.../touch_depth``, ``.../touch_valid``),
+the contact points with their normals in the base frame (``.../contact_points``, PointCloud) and a
+``/touch_views`` record joining them by sequence (touch-camera pose and intrinsics, sensor and arm pose,
+the join step). No secret is ever written here: resume takes the arm's credentials from the environment
+or from the original config file.
 """
 
 from __future__ import annotations
@@ -29,17 +34,23 @@ from typing import Any
 import numpy as np
 
 from nbs_edge.errors import ConfigError, DataError
-from nbs_edge.hal.readings import RgbdFrame
+from nbs_edge.hal.readings import RgbdFrame, TactileFrame
 from nbs_edge.recording import SessionReader, SessionWriter
 from nbs_edge.splat.views import TrainingView
 from nbs_edge.storage import atomic_write_text
+from nbs_edge.touch.supervision import ContactSeeds, depth_view
 
 VIEWS_TOPIC = "/views"
+TOUCH_VIEWS_TOPIC = "/touch_views"
 MCAP_MAGIC_BYTES = 8  # a shorter file holds nothing (a write that failed before the magic, e.g. disk full)
 
 
 def priors_topic(camera_id: str, name: str) -> str:
     return f"/priors/{camera_id}/{name}"
+
+
+def tactile_topic(sensor_id: str, name: str) -> str:
+    return f"/tactile/{sensor_id}/{name}"
 
 
 @dataclass(frozen=True)
@@ -180,4 +191,82 @@ def recorded_views(path: Path, camera_id: str) -> list[RecordedView]:
                                 depth=images["depth"].get(seq), mono_depth=images["depth_global"].get(seq),
                                 object_mask=None if mask is None else mask.astype(np.float32), name=rec["name"])
             out.append(RecordedView(view, str(rec.get("kind", "nbv")), int(rec.get("step", 0))))
+    return out
+
+
+# --------------------------------------------------------------------------- touches
+
+
+@dataclass(frozen=True, eq=False)
+class TouchToRecord:
+    """One touch as it joins training: the tactile frame at rest in contact and what was made of it."""
+
+    frame: TactileFrame
+    radial_depth: np.ndarray  # [H, W] m
+    reference_depth: np.ndarray  # [H, W] m, the no-contact reference
+    view: TrainingView  # depth-only
+    seeds: ContactSeeds
+    info: dict[str, Any]  # plain values: poses, deformation, candidate, round
+
+
+def record_touch(writer: SessionWriter, sensor_id: str, touch: TouchToRecord, step: int) -> None:
+    """Record an added touch (module docstring) and flush it to disk."""
+    f, v = touch.frame, touch.view
+    t, seq = f.provenance.t_host_ns, f.provenance.seq
+    cam_frame = f"{sensor_id}/touch_camera"
+    writer.write_tactile(f, sensor_id)
+    writer.write_image(tactile_topic(sensor_id, "radial_depth"), touch.radial_depth.astype(np.float32), t,
+                       sensor_id, seq)
+    writer.write_image(tactile_topic(sensor_id, "reference_depth"), touch.reference_depth.astype(np.float32), t,
+                       sensor_id, seq)
+    writer.write_pose("base", cam_frame, v.T_world_camera, t, seq=seq)
+    writer.write_image(tactile_topic(sensor_id, "touch_depth"), v.depth.numpy().astype(np.float32), t, cam_frame, seq)
+    writer.write_image(tactile_topic(sensor_id, "touch_valid"), v.valid_mask.numpy().astype(np.uint8), t, cam_frame,
+                       seq)
+    writer.write_point_cloud(tactile_topic(sensor_id, "contact_points"), touch.seeds.points, t,
+                             normals=touch.seeds.normals, seq=seq)
+    writer.write_json(TOUCH_VIEWS_TOPIC, {**touch.info, "seq": seq, "name": v.name, "step": step,
+                                          "T_world_camera": v.T_world_camera.tolist(), "camera": v.camera.to_dict()},
+                      t, schema_name="nbs.TouchView")
+    writer.flush()  # durable before the touch joins training
+
+
+@dataclass(frozen=True, eq=False)
+class RecordedTouch:
+    """A touch rebuilt from a recording: its depth-only view, its contact seeds, the step it joined at."""
+
+    view: TrainingView
+    seeds: ContactSeeds
+    step: int
+    info: dict[str, Any]
+
+
+def recorded_touches(path: Path, sensor_id: str, sigma_px: float) -> list[RecordedTouch]:
+    """Rebuild the touches recorded in one session MCAP (as far as a truncated file goes); the loss weight
+    around the contact is recomputed with ``sigma_px`` (``train.losses.touch_sigma_px``)."""
+    from nbs_edge.geometry import PinholeCamera
+    from nbs_edge.recording import codec
+
+    if path.stat().st_size < MCAP_MAGIC_BYTES:
+        return []
+    out: list[RecordedTouch] = []
+    with SessionReader(path) as reader:
+        records = {int(m["seq"]): m for _, m in reader.json_messages(TOUCH_VIEWS_TOPIC)}
+        if not records:
+            return []
+        images: dict[str, dict[int, np.ndarray]] = {}
+        for name in ("touch_depth", "touch_valid"):
+            topic = tactile_topic(sensor_id, name)
+            images[name] = {m.sequence: codec.decode_raw(m.data, topic)[0].copy() for m in reader.messages([topic])}
+        topic = tactile_topic(sensor_id, "contact_points")
+        clouds = {m.sequence: codec.decode_point_cloud(m.data, topic)[0] for m in reader.messages([topic])}
+        for seq, rec in sorted(records.items()):
+            depth, valid, cloud = images["touch_depth"].get(seq), images["touch_valid"].get(seq), clouds.get(seq)
+            if depth is None or valid is None or cloud is None:  # in the lost tail of a truncated file
+                continue
+            view = depth_view(depth, valid.astype(bool), PinholeCamera.from_dict(rec["camera"]),
+                              np.asarray(rec["T_world_camera"], dtype=np.float64), rec["name"], sigma_px)
+            seeds = ContactSeeds(np.stack([cloud[k] for k in ("x", "y", "z")], 1).astype(np.float64),
+                                 np.stack([cloud[k] for k in ("nx", "ny", "nz")], 1).astype(np.float64))
+            out.append(RecordedTouch(view, seeds, int(rec.get("step", 0)), rec))
     return out

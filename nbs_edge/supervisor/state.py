@@ -15,6 +15,7 @@ from nbs_edge.hal.rig import Rig
 from nbs_edge.priors.pipeline import PriorPipeline
 from nbs_edge.recording import SessionWriter
 from nbs_edge.splat.checkpoint import write_checkpoint
+from nbs_edge.splat.model import Gaussians
 from nbs_edge.splat.trainer import Trainer
 from nbs_edge.splat.views import TrainingView
 from nbs_edge.supervisor.events import EventLog
@@ -42,6 +43,13 @@ class RunStats:
     candidate_positions: list[list[float]] = field(default_factory=list)
     pose_errors: list[dict[str, float]] = field(default_factory=list)  # the pose check's figures per view
     initial_eval: dict[str, Any] | None = None
+    # the touch phase (touch_stage.py)
+    touch_steps: list[int] = field(default_factory=list)  # training step at which each touch was added
+    touch_windows: list[tuple[int, int, int]] = field(default_factory=list)  # per guarded touch, as move_windows
+    touch_points: list[list[float]] = field(default_factory=list)  # contact centre of each added touch (base)
+    touch_normals: list[list[float]] = field(default_factory=list)  # its outward normal (against the approach)
+    touch_selection_s: list[float] = field(default_factory=list)
+    pre_touch_eval: dict[str, Any] | None = None
 
     @contextlib.contextmanager
     def timed(self, stage: str) -> Iterator[None]:
@@ -69,6 +77,8 @@ class RunState:
         self.trainer: Trainer | None = None
         self.thread: TrainingThread | None = None
         self.next_index = 0  # number of the next captured view (names: init-000, nbv-006, ...)
+        self.next_touch = 0  # number of the next touch (names: touch-000, ...)
+        self.pre_touch_model: Gaussians | None = None  # the model when the touch phase began (report figures)
         self.finished = False
         self._heldout: list[TrainingView] | None = None
 
@@ -89,7 +99,8 @@ class RunState:
 
     def schedule(self) -> dict[str, Any]:
         """What resume needs besides the model: the selection schedule so far and the view numbering."""
-        return {"view_steps": list(self.stats.view_steps), "next_index": self.next_index, "finished": self.finished}
+        return {"view_steps": list(self.stats.view_steps), "next_index": self.next_index, "finished": self.finished,
+                "touch_steps": list(self.stats.touch_steps), "next_touch": self.next_touch}
 
     def save_state(self, views: list[str] | None = None, phase: str = "training") -> None:
         """Rewrite state.json atomically: step, views, schedule, finished flag, phase, the config file."""

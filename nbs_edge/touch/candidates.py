@@ -5,11 +5,13 @@
 - Normal: the axis of the smallest scale, oriented away from the object's centre (the mean of those
   Gaussians unless given); the approach direction is its opposite (inward).
 - Poses: the sensor frame's z axis is the approach direction. At contact the gel tip (centre +
-  r z) is on the point; the standoff pose is ``standoff_m`` further out; the approach ends
-  ``max_overtravel_m`` past the point. The roll about z is tried at ``roll_samples`` angles.
-- Reachable: both standoff and approach-end TCP poses (``T_base_sensor @ inv(hand_eye.T_tcp_tactile)``)
+  r z) is on the point; the standoff pose is ``standoff_m`` further out, the clearance pose (where
+  the arm arrives from, and leaves to, in joint space) ``clearance_m`` beyond that; the approach
+  ends ``max_overtravel_m`` past the point. The roll about z is tried at ``roll_samples`` angles.
+- Reachable: clearance, standoff and approach-end TCP poses (``T_base_sensor @ inv(hand_eye.T_tcp_tactile)``)
   inside the workspace box, solved by IK within tolerance and limits with every moving frame above the
-  table (``planning.check_targets``), and the gel at the approach end ``table_clearance_m`` above it.
+  table (``planning.check_targets``; the standoff seeded from the clearance solution, the end from the
+  standoff's), and the gel at the approach end ``table_clearance_m`` above it.
 """
 
 from __future__ import annotations
@@ -107,6 +109,8 @@ class TouchCandidate:
     q_standoff: np.ndarray | None  # [7] IK solution of the standoff pose
     feasible: bool
     reason: str  # "ok" or why not
+    T_base_tcp_clearance: np.ndarray | None = None  # [4, 4] clearance_m beyond the standoff
+    q_clearance: np.ndarray | None = None  # [7] its IK solution (the joint-space move goes there)
 
     @property
     def approach(self) -> np.ndarray:
@@ -137,6 +141,11 @@ class TouchPlanner:
         end = sensor_pose(point, normal, r - self.cfg.max_overtravel_m, roll)
         return contact, standoff @ self.T_tactile_tcp, end @ self.T_tactile_tcp
 
+    def clearance_pose(self, point: np.ndarray, normal: np.ndarray, roll: float) -> np.ndarray:
+        """TCP pose [4, 4] ``clearance_m`` beyond the standoff along the normal."""
+        d = self.cfg.gel_radius_m + self.cfg.standoff_m + self.cfg.clearance_m
+        return sensor_pose(point, normal, d, roll) @ self.T_tactile_tcp
+
     def _outside_box(self, T: np.ndarray) -> np.ndarray:
         p = T[:, :3, 3]
         return np.any(p < np.asarray(self.workspace.min_xyz), axis=1) | np.any(p > np.asarray(self.workspace.max_xyz),
@@ -153,49 +162,56 @@ class TouchPlanner:
             if not pending:
                 break
             roll = 2 * math.pi * k / self.cfg.roll_samples
-            poses = [self.poses(surface.points[rows[m]], surface.normals[rows[m]], roll) for m in pending]
+            pts, nrm = surface.points[rows[pending]], surface.normals[rows[pending]]
+            poses = [self.poses(p, n, roll) for p, n in zip(pts, nrm, strict=True)]
             contact, standoff, end = (np.stack([p[j] for p in poses]) for j in range(3))
-            verdicts = self._check(contact, standoff, end, q_current)
+            clearance = np.stack([self.clearance_pose(p, n, roll) for p, n in zip(pts, nrm, strict=True)])
+            verdicts = self._check(contact, standoff, end, clearance, q_current)
             still = []
             for j, m in enumerate(pending):
-                reason, q = verdicts[j]
+                reason, q, q_clear = verdicts[j]
                 if reason == OK or k == 0:
                     i = rows[m]
                     out[m] = TouchCandidate(int(surface.index[i]), surface.points[i].copy(),
                                             surface.normals[i].copy(), contact[j], standoff[j], end[j], q,
-                                            reason == OK, reason)
+                                            reason == OK, reason, clearance[j], q_clear)
                 if reason != OK:
                     still.append(m)
             pending = still
         return [out[m] for m in range(len(rows))]
 
-    def _check(self, contact: np.ndarray, standoff: np.ndarray, end: np.ndarray,
-               q_current: np.ndarray | None) -> list[tuple[str, np.ndarray | None]]:
+    def _check(self, contact: np.ndarray, standoff: np.ndarray, end: np.ndarray, clearance: np.ndarray,
+               q_current: np.ndarray | None) -> list[tuple[str, np.ndarray | None, np.ndarray | None]]:
+        """(reason, q standoff, q clearance) per pose set (module docstring)."""
         n = len(contact)
-        verdicts: list[tuple[str, np.ndarray | None]] = [(OK, None)] * n
-        out_s, out_e = self._outside_box(standoff), self._outside_box(end)
+        verdicts: list[tuple[str, np.ndarray | None, np.ndarray | None]] = [(OK, None, None)] * n
+        named = (("clearance", clearance), ("standoff", standoff), ("approach end", end))
+        outside = [(name, T, self._outside_box(T)) for name, T in named]
+        out_any = np.any([o for _, _, o in outside], axis=0)
         floor = self.planning.table_height_m + self.cfg.table_clearance_m
         gel_end = end @ inverse(self.T_tactile_tcp)  # the sensor at the approach end
         low_gel = gel_end[:, 2, 3] - self.cfg.gel_radius_m <= floor
-        todo = np.nonzero(~(out_s | out_e | low_gel))[0]
-        for i in np.nonzero(out_s | out_e)[0]:
-            which = "standoff" if out_s[i] else "approach end"
-            verdicts[i] = (f"workspace: {which} TCP {np.round((standoff if out_s[i] else end)[i, :3, 3], 3).tolist()} "
-                           "outside the box", None)
-        for i in np.nonzero(low_gel & ~(out_s | out_e))[0]:
+        todo = np.nonzero(~(out_any | low_gel))[0]
+        for i in np.nonzero(out_any)[0]:
+            name, T, _ = next(o for o in outside if o[2][i])
+            verdicts[i] = (f"workspace: {name} TCP {np.round(T[i, :3, 3], 3).tolist()} outside the box", None, None)
+        for i in np.nonzero(low_gel & ~out_any)[0]:
             verdicts[i] = (f"clearance: gel at z {gel_end[i, 2, 3] - self.cfg.gel_radius_m:.3f} m <= {floor:.3f} m",
-                           None)
+                           None, None)
         if len(todo):
             seed = None if q_current is None else np.asarray(q_current, dtype=np.float64).reshape(7)
-            fs = check_targets(self.kin, standoff[todo], self.planning, q_seed=seed)
+            fc = check_targets(self.kin, clearance[todo], self.planning, q_seed=seed)
+            fs = check_targets(self.kin, standoff[todo], self.planning, q_seed=fc.q)
             fe = check_targets(self.kin, end[todo], self.planning, q_seed=fs.q)
             for k, i in enumerate(todo):
-                if not fs.feasible[k]:
-                    verdicts[i] = (f"standoff {fs.reasons[k]}", None)
+                if not fc.feasible[k]:
+                    verdicts[i] = (f"clearance pose {fc.reasons[k]}", None, None)
+                elif not fs.feasible[k]:
+                    verdicts[i] = (f"standoff {fs.reasons[k]}", None, None)
                 elif not fe.feasible[k]:
-                    verdicts[i] = (f"approach end {fe.reasons[k]}", None)
+                    verdicts[i] = (f"approach end {fe.reasons[k]}", None, None)
                 else:
-                    verdicts[i] = (OK, fs.q[k].copy())
+                    verdicts[i] = (OK, fs.q[k].copy(), fc.q[k].copy())
         return verdicts
 
     def generate(self, surface: SurfacePoints, n: int | None = None, rng: np.random.Generator | None = None,

@@ -1,26 +1,31 @@
-"""The guarded touch: standoff -> approach along the gel axis until contact -> capture -> retract.
+"""The guarded touch: clearance -> standoff -> approach along the gel axis until contact -> press -> capture
+-> retract.
 
-    move_to_pose(standoff)             monitor on: contact here is "early_contact" (stop, back off)
+    move_joints(q_clearance)           (with a clearance pose) monitor on: contact is "early_contact"
+    move_linear(standoff, transfer)    ... straight in along the normal; monitored the same way
+      (without a clearance pose: move_to_pose(standoff), monitored)
     fresh no-contact reference frame at the standoff
     move_linear(end, approach_speed)   monitor: deformation > contact_threshold -> arm.stop()
-    capture (arm at rest), retract: move_linear(standoff, retract_speed)
+    move_linear(+press_m, press_speed) the press (monitor: stop before max_press_depth_m)
+    capture (arm at rest), retract: move_linear(standoff, retract_speed), move_linear(clearance, transfer)
 
 Safety, enforced by :func:`check_plan` before anything is sent: travel past the expected surface at
-most ``max_overtravel_m``; approach speed within ``touch.max_speed_m_s`` and the arm's Cartesian cap;
-the worst-case press ``contact_threshold + speed * reaction_time_s`` within ``max_press_depth_m``;
-standoff and end TCP poses inside the workspace box; a straight approach (one orientation, travel
-along the gel axis).
+most ``max_overtravel_m``; approach and transfer speeds within ``touch.max_speed_m_s`` and the arm's
+Cartesian cap; the worst-case press ``contact_threshold + speed * reaction_time_s`` within
+``max_press_depth_m`` (for the transfer speed too), and with the deliberate press ``press_m`` added;
+clearance, standoff and end TCP poses inside the workspace box; a straight approach (one orientation,
+travel along the gel axis, the clearance pose on that line).
 
 Outcomes (:class:`TouchOutcome`): ``contact`` (frame and radial depth at rest, deformation, arm
 pose), ``no_contact`` (the full travel ran without contact; retracted), ``early_contact`` (contact
-during the standoff move or already at the standoff; stopped, backed off ``standoff_m``). A tactile
-sensor silent for ``sensor_timeout_s`` during a monitored move stops the arm and raises
-:class:`TactileSilentError` (during the approach after retracting to the standoff), and so does one
-silent for ``frame_timeout_s`` while a reference or capture frame is awaited; a bad frame does the
-same with its DataError; a failure at the capture retracts first; an arm fault propagates without
-another move. Cancelling the
-routine stops the arm first. Frames for the reference and the capture are taken after the arm has
-arrived or stopped (waiting at most ``frame_timeout_s``; the arm is at rest then).
+on the way to the standoff or already at it; stopped, backed off to the clearance pose or
+``standoff_m``). A tactile sensor silent for ``sensor_timeout_s`` during a monitored move stops the
+arm and raises :class:`TactileSilentError` (during the approach and the press after retracting to
+the standoff), and so does one silent for ``frame_timeout_s`` while a reference or capture frame is
+awaited; a bad frame does the same with its DataError; a failure at the press or the capture
+retracts first; an arm fault propagates without another move. Cancelling the routine stops the arm
+first. Frames for the reference and the capture are taken after the arm has arrived or stopped
+(waiting at most ``frame_timeout_s``; the arm is at rest then).
 
 Works with any objects that follow the HAL ``Arm`` (with ``move_linear``) and ``TactileSensor``
 Protocols; the depth model gives the radial depth of each frame (``touch.depth_model``).
@@ -29,7 +34,6 @@ Protocols; the depth model gives the radial depth of each frame (``touch.depth_m
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 import time
 from collections.abc import Callable, Coroutine
@@ -67,10 +71,13 @@ class TouchPlan:
     T_base_tcp_end: np.ndarray
     surface_travel_m: float  # distance from the standoff to the expected surface along the approach
     speed_m_s: float
+    T_base_tcp_clearance: np.ndarray | None = None  # [4, 4] on the approach line before the standoff
+    q_clearance: np.ndarray | None = None  # [7] joints there (else the arm's own IK: move_to_pose)
 
     @classmethod
     def from_candidate(cls, candidate: TouchCandidate, cfg: TouchConfig) -> TouchPlan:
-        return cls(candidate.T_base_tcp_standoff, candidate.T_base_tcp_end, cfg.standoff_m, cfg.approach_speed_m_s)
+        return cls(candidate.T_base_tcp_standoff, candidate.T_base_tcp_end, cfg.standoff_m, cfg.approach_speed_m_s,
+                   candidate.T_base_tcp_clearance, candidate.q_clearance)
 
     @property
     def travel_m(self) -> float:
@@ -109,6 +116,12 @@ def check_plan(plan: TouchPlan, cfg: TouchConfig, workspace: WorkspaceBox, max_c
         raise TouchRefusedError(f"touch refused: at {plan.speed_m_s} m/s the press may reach {press * 1e3:.2f} mm "
                                 f"before the arm stops ({cfg.reaction_time_s} s), touch.max_press_depth_m is "
                                 f"{cfg.max_press_depth_m * 1e3:.2f} mm")
+    if press + cfg.press_m > cfg.max_press_depth_m + 1e-12:
+        raise TouchRefusedError(f"touch refused: the press of touch.press_m {cfg.press_m * 1e3:.2f} mm after a stop at "
+                                f"up to {press * 1e3:.2f} mm may reach {(press + cfg.press_m) * 1e3:.2f} mm, "
+                                f"touch.max_press_depth_m is {cfg.max_press_depth_m * 1e3:.2f} mm")
+    if plan.T_base_tcp_clearance is not None:
+        _check_clearance(plan, cfg, cap)
     R0, R1 = plan.T_base_tcp_standoff[:3, :3], plan.T_base_tcp_end[:3, :3]
     if rotation_angle(R0.T @ R1) > 1e-6:
         raise TouchRefusedError("touch refused: the approach would turn the tool (standoff and end orientations differ)")
@@ -117,11 +130,33 @@ def check_plan(plan: TouchPlan, cfg: TouchConfig, workspace: WorkspaceBox, max_c
         if float(axis @ plan.approach) < 1 - 1e-6:
             raise TouchRefusedError("touch refused: the approach does not run along the gel axis")
     lo, hi = np.asarray(workspace.min_xyz), np.asarray(workspace.max_xyz)
-    for name, T in (("standoff", plan.T_base_tcp_standoff), ("approach end", plan.T_base_tcp_end)):
+    named = [("standoff", plan.T_base_tcp_standoff), ("approach end", plan.T_base_tcp_end)]
+    named += [("clearance", plan.T_base_tcp_clearance)] if plan.T_base_tcp_clearance is not None else []
+    for name, T in named:
         p = T[:3, 3]
         if np.any(p < lo) or np.any(p > hi):
             raise TouchRefusedError(f"touch refused: {name} TCP {np.round(p, 4).tolist()} outside the workspace box "
                                     f"{lo.tolist()}..{hi.tolist()}")
+
+
+def _check_clearance(plan: TouchPlan, cfg: TouchConfig, cap: float) -> None:
+    """The clearance pose: finite, the standoff's orientation, on the approach line before it; the transfer
+    speed within the caps and its worst-case press within ``max_press_depth_m``."""
+    T = np.asarray(plan.T_base_tcp_clearance, dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise TouchRefusedError("touch refused: T_base_tcp_clearance is not a finite 4x4 pose")
+    if rotation_angle(T[:3, :3].T @ plan.T_base_tcp_standoff[:3, :3]) > 1e-6:
+        raise TouchRefusedError("touch refused: the clearance and standoff orientations differ")
+    d = plan.T_base_tcp_standoff[:3, 3] - T[:3, 3]
+    if np.linalg.norm(d) > 1e-9 and float(d @ plan.approach) < (1 - 1e-6) * float(np.linalg.norm(d)):
+        raise TouchRefusedError("touch refused: the clearance pose is not on the approach line before the standoff")
+    v = cfg.transfer_speed_m_s
+    if not (math.isfinite(v) and 0 < v <= cap + 1e-12):
+        raise TouchRefusedError(f"touch refused: transfer speed {v} m/s outside (0, {cap}] m/s")
+    press = cfg.contact_threshold + v * cfg.reaction_time_s
+    if press > cfg.max_press_depth_m + 1e-12:
+        raise TouchRefusedError(f"touch refused: at the transfer speed {v} m/s an unexpected contact may press "
+                                f"{press * 1e3:.2f} mm, touch.max_press_depth_m is {cfg.max_press_depth_m * 1e3:.2f} mm")
 
 
 @dataclass
@@ -136,6 +171,7 @@ class TouchOutcome:
     deformation_m: float = 0.0  # at capture (the largest seen for early contact)
     T_base_tcp: np.ndarray | None = None  # arm pose at capture / where it stopped
     travel_m: float = 0.0  # along the approach from the standoff where the arm stopped
+    contact_travel_m: float = 0.0  # ... where the approach stopped at contact (before the press)
     press_limit_exceeded: bool = False
     events: list[str] = field(default_factory=list)
 
@@ -172,11 +208,9 @@ class GuardedTouch:
         start = (await self.arm.state()).T_base_tcp
         first = await self._read(cfg.frame_timeout_s)
         meter0 = ContactMeter(self.depth, first, cfg)
-        self._phase("standoff")
-        early = await self._monitored(self.arm.move_to_pose(plan.T_base_tcp_standoff, self.move_timeout_s), meter0,
-                                      None)
+        early = await self._to_standoff(plan, meter0, start)
         if early is not None:
-            return await self._early(early, meter0, start, plan, "contact during the standoff move")
+            return early
         reference = await self._frame_after(time.monotonic_ns())
         deformation, radial = await asyncio.to_thread(meter0.measure, reference)
         if deformation > cfg.contact_threshold:
@@ -188,14 +222,64 @@ class GuardedTouch:
         hit = await self._monitored(self.arm.move_linear(plan.T_base_tcp_end, plan.speed_m_s, timeout), meter,
                                     plan.T_base_tcp_standoff)
         out = TouchOutcome("no_contact", reference, meter.reference_depth)
-        try:  # whatever the capture meets (a silent sensor, a bad frame), the arm retracts to the standoff
+        try:  # whatever the press or the capture meets (a silent sensor, a bad frame), the arm retracts
             if hit is None:
                 out.events.append(f"no contact within {plan.travel_m * 1e3:.1f} mm of travel")
             else:
+                out.contact_travel_m = await self._travel(plan)
+                await self._press(plan, meter)
                 await self._capture(out, meter, hit, plan)
         finally:
             await self._retract(plan)
         return out
+
+    async def _to_standoff(self, plan: TouchPlan, meter: ContactMeter, start: np.ndarray) -> TouchOutcome | None:
+        """Clearance pose (joint space) then straight in to the standoff, or straight to the standoff pose;
+        an early-contact outcome (backed off) when the monitor saw contact on the way."""
+        if plan.T_base_tcp_clearance is None:
+            self._phase("standoff")
+            early = await self._monitored(self.arm.move_to_pose(plan.T_base_tcp_standoff, self.move_timeout_s),
+                                          meter, None)
+            return None if early is None else await self._early(early, meter, start, plan,
+                                                                "contact during the standoff move")
+        self._phase("clearance")
+        move = (self.arm.move_joints(plan.q_clearance, self.move_timeout_s) if plan.q_clearance is not None
+                else self.arm.move_to_pose(plan.T_base_tcp_clearance, self.move_timeout_s))
+        early = await self._monitored(move, meter, None)
+        if early is not None:
+            return await self._early(early, meter, start, plan, "contact during the move to the clearance pose")
+        self._phase("standoff")
+        d = float(np.linalg.norm(plan.T_base_tcp_standoff[:3, 3] - plan.T_base_tcp_clearance[:3, 3]))
+        v = self.cfg.transfer_speed_m_s
+        early = await self._monitored(self.arm.move_linear(plan.T_base_tcp_standoff, v, self._linear_timeout(d, v)),
+                                      meter, None)
+        if early is None:
+            return None
+        return await self._early(early, meter, plan.T_base_tcp_clearance, plan, "contact during the standoff move",
+                                 max_back_m=d + self.cfg.standoff_m)
+
+    async def _travel(self, plan: TouchPlan) -> float:
+        """How far along the approach from the standoff the TCP is now."""
+        now = (await self.arm.state()).T_base_tcp
+        return float((now[:3, 3] - plan.T_base_tcp_standoff[:3, 3]) @ plan.approach)
+
+    async def _press(self, plan: TouchPlan, meter: ContactMeter) -> None:
+        """Press ``press_m`` further, never past the approach end nor (from the deformation at rest, with the
+        press's own reaction travel) beyond ``max_press_depth_m``; the monitor stops it before that too."""
+        cfg = self.cfg
+        if cfg.press_m <= 0:
+            return
+        at_rest, _ = await asyncio.to_thread(meter.measure, await self._frame_after(time.monotonic_ns()))
+        limit = cfg.max_press_depth_m - cfg.press_speed_m_s * cfg.reaction_time_s
+        d = min(cfg.press_m, plan.travel_m - await self._travel(plan), limit - at_rest)
+        if d <= 1e-5:
+            return
+        self._phase("press")
+        target = (await self.arm.state()).T_base_tcp.copy()
+        target[:3, 3] += d * plan.approach
+        await self._monitored(self.arm.move_linear(target, cfg.press_speed_m_s,
+                                                   self._linear_timeout(d, cfg.press_speed_m_s)),
+                              meter, plan.T_base_tcp_standoff, threshold=limit)
 
     async def _capture(self, out: TouchOutcome, meter: ContactMeter, hit: _Contact, plan: TouchPlan) -> None:
         """Frame, radial depth, deformation and arm pose at rest in contact, into ``out``."""
@@ -217,20 +301,27 @@ class GuardedTouch:
                               f"{cfg.max_press_depth_m * 1e3:.2f} mm")
 
     async def _retract(self, plan: TouchPlan) -> None:
+        """Back to the standoff, then out to the clearance pose (if any)."""
         self._phase("retract")
+        await self._linear_to(plan.T_base_tcp_standoff, self.cfg.retract_speed_m_s)
+        if plan.T_base_tcp_clearance is not None:
+            await self._linear_to(plan.T_base_tcp_clearance, self.cfg.transfer_speed_m_s)
+
+    async def _linear_to(self, T: np.ndarray, speed: float) -> None:
         now = (await self.arm.state()).T_base_tcp
-        d = float(np.linalg.norm(now[:3, 3] - plan.T_base_tcp_standoff[:3, 3]))
+        d = float(np.linalg.norm(now[:3, 3] - T[:3, 3]))
         if d > 1e-5:
-            await self.arm.move_linear(plan.T_base_tcp_standoff, self.cfg.retract_speed_m_s,
-                                       self._linear_timeout(d, self.cfg.retract_speed_m_s))
+            await self.arm.move_linear(T, speed, self._linear_timeout(d, speed))
 
     async def _early(self, contact: _Contact, meter: ContactMeter, came_from: np.ndarray | None, plan: TouchPlan,
-                     what: str) -> TouchOutcome:
-        """Back off ``standoff_m`` (the way the arm came, else against the approach) and report early contact."""
+                     what: str, max_back_m: float | None = None) -> TouchOutcome:
+        """Back off ``max_back_m`` (default ``standoff_m``; the way the arm came, at most to where it came from,
+        else against the approach) and report early contact."""
         self._phase("retract")
         now = (await self.arm.state()).T_base_tcp
+        back = self.cfg.standoff_m if max_back_m is None else max_back_m
         away = -plan.approach if came_from is None else came_from[:3, 3] - now[:3, 3]
-        dist = min(self.cfg.standoff_m, float(np.linalg.norm(away))) if came_from is not None else self.cfg.standoff_m
+        dist = min(back, float(np.linalg.norm(away))) if came_from is not None else back
         out = TouchOutcome("early_contact", meter.reference, meter.reference_depth, contact.frame, contact.radial,
                            contact.deformation, now, events=[f"{what} ({contact.deformation * 1e3:.2f} mm)"])
         if dist > 1e-5:
@@ -255,29 +346,28 @@ class GuardedTouch:
             if frame.provenance.t_host_ns >= t_ns:
                 return frame
 
-    async def _watch(self, meter: ContactMeter) -> _Contact:
+    async def _watch(self, meter: ContactMeter, threshold: float) -> _Contact:
         while True:
             frame = await self.tactile.read(self.cfg.sensor_timeout_s)
             deformation, radial = await asyncio.to_thread(meter.measure, frame)
-            if deformation > self.cfg.contact_threshold:
+            if deformation > threshold:
                 return _Contact(frame, radial, deformation)
 
     async def _monitored(self, move: Coroutine[Any, Any, Any], meter: ContactMeter,
-                         back_to: np.ndarray | None) -> _Contact | None:
-        """Run ``move`` under the contact monitor: the contact (arm stopped), or None when the move ended first.
-        When the monitor fails (silent sensor, bad frame) the arm is stopped, moved back to ``back_to``
-        (if given) and the error raised."""
+                         back_to: np.ndarray | None, threshold: float | None = None) -> _Contact | None:
+        """Run ``move`` under the contact monitor (deformation above ``threshold``, default the contact threshold):
+        the contact (arm stopped), or None when the move ended first. When the monitor fails (silent sensor,
+        bad frame) the arm is stopped, moved back to ``back_to`` (if given) and the error raised."""
         move_task = asyncio.ensure_future(move)
-        watch = asyncio.ensure_future(self._watch(meter))
+        watch = asyncio.ensure_future(self._watch(meter, self.cfg.contact_threshold if threshold is None
+                                                  else threshold))
         try:
             done, _ = await asyncio.wait({move_task, watch}, return_when=asyncio.FIRST_COMPLETED)
         except asyncio.CancelledError:
             await asyncio.shield(self._stop_and_reap(move_task, watch))
             raise
         if watch not in done:
-            watch.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await watch
+            await _cancel_until_done(watch)  # (a monitor that failed just as the move ended: ignored)
             move_task.result()  # the move's own error (fault, refusal, timeout) propagates
             return None
         await self._stop_and_reap(move_task, None)
@@ -303,8 +393,8 @@ class GuardedTouch:
                     await self.arm.stop()
         finally:
             if watch is not None:
-                watch.cancel()
-            results = await asyncio.gather(move_task, *([watch] if watch else []), return_exceptions=True)
+                await _cancel_until_done(watch)
+            results = await asyncio.gather(move_task, return_exceptions=True)
         if isinstance(results[0], ArmFaultError):
             raise results[0]
 
@@ -315,6 +405,15 @@ class GuardedTouch:
         if d > 1e-5:
             await self.arm.move_linear(back_to, self.cfg.retract_speed_m_s,
                                        self._linear_timeout(d, self.cfg.retract_speed_m_s))
+
+
+async def _cancel_until_done(task: asyncio.Future) -> None:
+    """Cancel ``task`` until it has ended and collect it. Python 3.11's ``asyncio.wait_for`` (inside a device
+    read) swallows a cancellation that arrives as its read completes, and the monitor would then read on."""
+    while not task.done():
+        task.cancel()
+        await asyncio.wait({task}, timeout=STOP_REPEAT_S)
+    await asyncio.gather(task, return_exceptions=True)
 
 
 async def guarded_touch(arm: Any, tactile: Any, depth: TactileDepth, plan: TouchPlan, cfg: TouchConfig,

@@ -46,10 +46,15 @@ class TouchMeasurement:
 
     def contact_centre_px(self) -> tuple[float, float] | None:
         """(u, v) centroid of the valid touch-camera pixels (None without contact)."""
-        if not self.in_contact:
-            return None
-        v, u = np.nonzero(self.valid)
-        return float(u.mean() + 0.5), float(v.mean() + 0.5)
+        return valid_centre_px(self.valid)
+
+
+def valid_centre_px(valid: np.ndarray) -> tuple[float, float] | None:
+    """(u, v) centroid of the true pixels of ``valid`` [H, W] (pixel centres at +0.5; None if there are none)."""
+    if not np.any(valid):
+        return None
+    v, u = np.nonzero(valid)
+    return float(u.mean() + 0.5), float(v.mean() + 0.5)
 
 
 def measure_touch(radial: np.ndarray, reference: np.ndarray | float, fisheye: FisheyeCamera,

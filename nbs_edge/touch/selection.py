@@ -31,6 +31,7 @@ from torch import Tensor
 
 from nbs_edge.config import FisherConfig, TouchConfig
 from nbs_edge.errors import DataError
+from nbs_edge.fisher.hessian import ViewHessian
 from nbs_edge.fisher.params import GEOMETRY_WIDTH, GaussianParams
 from nbs_edge.fisher.scoring import HTrain, ScoreWeights, apply_mask, score_matrices
 from nbs_edge.fisher.selection import FisherStrategy, Selection
@@ -91,6 +92,10 @@ class FisherTouchStrategy:
         self.lam, self.reduction = fisher.lambda_, fisher.reduction
         self._fisher = FisherStrategy(DEPTH_ONLY, fisher.lambda_, fisher.reduction, fisher.variant, fisher.method,
                                       fisher.hutchinson_probes, name=self.name, seed=seed)
+
+    def hessian(self, params: GaussianParams, camera: RasterCamera) -> ViewHessian:
+        """The Hessian diagonals of one camera (how H_train of the training views is built for these scores)."""
+        return self._fisher.hessian(params, camera)
 
     def visible(self, params: GaussianParams, camera: RasterCamera) -> Tensor:
         """Rows [M] of the Gaussians the camera sees (non-zero screen radius). The projection culls by

@@ -23,13 +23,13 @@ from torch import Tensor
 
 from nbs_edge.config import TouchConfig
 from nbs_edge.errors import DataError
-from nbs_edge.geometry import transform_points
+from nbs_edge.geometry import PinholeCamera, transform_points
 from nbs_edge.priors.lifting import knn_scale, voxel_dedup
 from nbs_edge.splat.model import Gaussians, sh_to_rgb
 from nbs_edge.splat.touch_loss import contact_weight
 from nbs_edge.splat.views import TrainingView
 from nbs_edge.touch.candidates import OBJECT_CHANNEL
-from nbs_edge.touch.measure import TouchMeasurement
+from nbs_edge.touch.measure import TouchMeasurement, valid_centre_px
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,12 +80,17 @@ def contact_seeds(m: TouchMeasurement) -> ContactSeeds:
 
 def touch_view(m: TouchMeasurement, name: str, sigma_px: float) -> TrainingView:
     """The depth-only training view of one touch (module docstring); DataError without contact."""
-    if not m.in_contact:
+    return depth_view(m.depth, m.valid, m.camera, m.T_base_camera, name, sigma_px)
+
+
+def depth_view(depth: np.ndarray, valid: np.ndarray, camera: PinholeCamera, T_base_camera: np.ndarray, name: str,
+               sigma_px: float) -> TrainingView:
+    """A touch view from its touch-camera depth [S, S] and valid mask [S, S] (also how a recorded one is rebuilt)."""
+    centre = valid_centre_px(valid)
+    if centre is None:
         raise DataError(f"touch view '{name}': the touch camera saw no contact surface")
-    cam = m.camera
-    weight = contact_weight(cam.height, cam.width, m.contact_centre_px(), sigma_px)
-    return TrainingView(None, cam, m.T_base_camera, depth=m.depth, valid_mask=m.valid, depth_weight=weight,
-                        name=name)
+    weight = contact_weight(camera.height, camera.width, centre, sigma_px)
+    return TrainingView(None, camera, T_base_camera, depth=depth, valid_mask=valid, depth_weight=weight, name=name)
 
 
 def z_to_normal_quats(normals: np.ndarray) -> np.ndarray:

@@ -67,6 +67,8 @@ def test_standoff_contact_and_end_poses_are_on_one_line():
     assert np.allclose(tip(s_gel), p + c.standoff_m * n)
     assert np.allclose(tip(e_gel), p - c.max_overtravel_m * n)
     assert np.allclose(s_gel[:3, :3], e_gel[:3, :3]) and np.allclose(contact[:3, :3], e_gel[:3, :3])
+    c_gel = pl.clearance_pose(p, n, 0.0) @ T_tcp_tactile
+    assert np.allclose(tip(c_gel), p + (c.standoff_m + c.clearance_m) * n) and np.allclose(c_gel[:3, :3], s_gel[:3, :3])
 
 
 def test_reachability_top_bottom_and_out_of_the_box():
@@ -77,7 +79,7 @@ def test_reachability_top_bottom_and_out_of_the_box():
     bottom = int(np.argmin(surf.normals[:, 2]))  # normal down: the TCP would be under the table
     out = pl.evaluate(surf, np.array([top, bottom]))
     assert out[0].feasible and out[0].reason == "ok" and out[0].q_standoff.shape == (7,)
-    assert not out[1].feasible and out[1].reason.startswith("workspace: standoff TCP")
+    assert not out[1].feasible and out[1].reason.startswith("workspace: clearance TCP")
     # a 12 mm flat object touched from above: 10 mm of overtravel would put the gel into the table
     xy = np.random.default_rng(0).uniform(-0.03, 0.03, (50, 2))
     flat = Gaussians.create(torch.tensor(np.c_[0.5 + xy[:, 0], xy[:, 1], np.full(50, 0.012)]),
@@ -91,6 +93,8 @@ def test_reachability_top_bottom_and_out_of_the_box():
     # the arm really reaches the standoff pose: FK of the solution
     T = kinematics().fk(out[0].q_standoff[None])[0]
     assert np.linalg.norm(T[:3, 3] - out[0].T_base_tcp_standoff[:3, 3]) < 2e-3
+    T = kinematics().fk(out[0].q_clearance[None])[0]  # and the clearance pose it arrives at in joint space
+    assert np.linalg.norm(T[:3, 3] - out[0].T_base_tcp_clearance[:3, 3]) < 2e-3
     far = planner()
     far.workspace = far.workspace.model_copy(update={"max_xyz": (0.9, 0.9, 0.15)})
     v = far.evaluate(surf, np.array([top]))[0]

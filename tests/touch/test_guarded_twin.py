@@ -93,7 +93,7 @@ def test_touch_stops_within_2_mm_of_first_contact_and_measures_the_top():
             presses: list[float] = []
 
             def hook(name):
-                if name in ("capture", "retract"):
+                if name in ("press", "capture", "retract"):
                     presses.append(rig.gel_press())
 
             out = await rig.touch(hook).run(plan)
@@ -101,12 +101,16 @@ def test_touch_stops_within_2_mm_of_first_contact_and_measures_the_top():
 
     plan, out, presses, final = run(scenario())
     assert out.status == "contact", out.events
-    assert rig.phases == ["standoff", "approach", "capture", "retract"]
-    # first contact is at the planned surface travel (flat top); the arm stopped at most 2 mm later
-    overshoot = out.travel_m - plan.surface_travel_m
+    assert rig.phases == ["standoff", "approach", "press", "capture", "retract"]
+    # first contact is at the planned surface travel (flat top); the approach stopped at most 2 mm later
+    overshoot = out.contact_travel_m - plan.surface_travel_m
     assert 0.0 < overshoot <= 0.002, overshoot
     assert 0.0 < presses[0] <= 0.002 and abs(presses[0] - overshoot) < 2e-4  # the twin agrees
-    assert out.deformation_m > rig.cfg.touch.contact_threshold and not out.press_limit_exceeded
+    # then the deliberate press of touch.press_m, and the capture at rest there
+    press = rig.cfg.touch.press_m
+    assert abs(out.travel_m - out.contact_travel_m - press) < 3e-4
+    assert abs(presses[1] - presses[0] - press) < 3e-4
+    assert out.deformation_m > press and not out.press_limit_exceeded
     assert np.linalg.norm(final[:3, 3] - plan.T_base_tcp_standoff[:3, 3]) < 1e-3  # retracted
     # the measured touch: the box top, seen by the touch camera as a flat surface
     T_base_sensor = out.T_base_tcp @ np.asarray(rig.cfg.hand_eye.T_tcp_tactile)
@@ -220,7 +224,8 @@ def test_a_lost_stop_is_repeated_until_the_arm_stops():
     plan, out, stops = run(scenario())
     assert stops >= 2 and out.status == "contact"
     # at most one repeat period (STOP_REPEAT_S at the approach speed) later than a direct stop
-    assert 0.0 < out.travel_m - plan.surface_travel_m <= 0.002 + STOP_REPEAT_S * plan.speed_m_s + 5e-4
+    assert 0.0 < out.contact_travel_m - plan.surface_travel_m <= 0.002 + STOP_REPEAT_S * plan.speed_m_s + 5e-4
+    assert not out.press_limit_exceeded  # the press after the late stop is shortened to stay within the limit
 
 
 class Spy:
