@@ -572,6 +572,9 @@ class TouchConfig(Section):
     press_m: float = Field(0.0015, ge=0, description="after the approach stops at contact, press this much further "
                            "(at press_speed_m_s, within max_overtravel_m and max_press_depth_m) before the capture")
     press_speed_m_s: float = Field(0.005, gt=0, description="speed of that press")
+    sweep_margin_m: float = Field(0.01, ge=0, description="a joint move to a clearance pose keeps the gel centre "
+                                  "gel_radius_m + this from the model's object surface (else via a pose above it)")
+    sweep_samples: int = Field(24, ge=2, description="configurations checked along such a joint move")
     approach_speed_m_s: float = Field(0.01, gt=0, description="speed of the guarded approach along the normal")
     retract_speed_m_s: float = Field(0.02, gt=0, description="speed of the retract to the standoff pose")
     transfer_speed_m_s: float = Field(0.03, gt=0, description="speed between the clearance and standoff poses")

@@ -15,6 +15,7 @@ from nbs_edge.splat.metrics import evaluate
 from nbs_edge.supervisor import figures
 from nbs_edge.supervisor.acquisition import Acquisition
 from nbs_edge.supervisor.state import RunState
+from nbs_edge.supervisor.touch_figures import write_touch_report
 
 
 async def evaluate_heldout(run: RunState) -> dict[str, Any] | None:
@@ -91,6 +92,7 @@ def write_figures(run: RunState, acq: Acquisition) -> None:
         figures.plot_image_grid(rows, titles, r / "renders_vs_gt.png",
                                 ["render", "ground truth", "depth (render)", "depth (truth)"])
     _uncertainty_figure(run, acq, r / "uncertainty.png")
+    write_touch_report(run, r)
 
 
 def _uncertainty_figure(run: RunState, acq: Acquisition, path: Path) -> None:

@@ -6,10 +6,11 @@ of them) is
     selection   candidates on the object's Gaussians (touch.TouchPlanner: IK, box, table), scored by
                 ``touch.strategy`` within ``supervisor.budgets.touch_selection_budget_s`` against H_train
                 of every training view (``touch_cache``); the round's scores go to ``/touches``
-    touch       down the ranking, at most ``touch.max_attempts`` candidates: the guarded touch (standoff,
-                approach until contact, capture, retract) within ``budgets.touch_timeout_s``; no contact,
-                contact during the standoff move, a refused plan or an unreachable pose -> an event and
-                the next candidate
+    touch       down the ranking, at most ``touch.max_attempts`` candidates: a joint move to the clearance
+                pose that keeps the gel off the object (``touch.transfer``), then the guarded touch
+                (standoff, approach until contact, press, capture, retract) within
+                ``budgets.touch_timeout_s``; no such move, no contact, contact on a joint move, a refused
+                plan or an unreachable pose -> an event and the next candidate
     measure     radial depth -> points -> mesh -> touch-camera depth (``touch.measure_touch``)
     record      the touch, fsynced (``session.record_touch``), before it joins training
     add         the depth-only touch view and Gaussians at the contact (``touch.supervision``)
@@ -49,6 +50,7 @@ from nbs_edge.touch.guarded import GuardedTouch, TactileSilentError, TouchOutcom
 from nbs_edge.touch.measure import TouchMeasurement, measure_touch
 from nbs_edge.touch.selection import FisherTouchStrategy, TouchSelection, make_touch_strategy
 from nbs_edge.touch.supervision import contact_gaussians, contact_seeds, touch_view
+from nbs_edge.touch.transfer import plan_transfer
 
 STAGE = "touch"
 
@@ -77,6 +79,7 @@ class TouchChoice:
     candidates: list[TouchCandidate]
     selection: TouchSelection
     order: list[int]  # ranked scored candidates, then the unscored ones
+    obstacles: np.ndarray  # [N, 3] the object's surface points in the model (joint moves keep the gel off them)
 
 
 class TouchStage:
@@ -97,13 +100,13 @@ class TouchStage:
 
     # ------------------------------------------------------------------ selection
 
-    def candidates(self, model: Gaussians, q_current: np.ndarray) -> list[TouchCandidate]:
-        """Reachable candidates on the model's object surface (blocking: IK)."""
+    def candidates(self, model: Gaussians, q_current: np.ndarray) -> tuple[list[TouchCandidate], np.ndarray]:
+        """Reachable candidates on the model's object surface, and its points [N, 3] (blocking: IK)."""
         surface = object_surface(model, self.run.cfg.touch.min_opacity)
-        return self.planner.generate(surface, rng=self.rng, q_current=q_current)
+        return self.planner.generate(surface, rng=self.rng, q_current=q_current), surface.points
 
-    def select(self, cands: list[TouchCandidate], model: Gaussians, views: Sequence[TrainingView], sh_degree: int,
-               budget_s: float) -> TouchChoice:
+    def select(self, cands: list[TouchCandidate], obstacles: np.ndarray, model: Gaussians,
+               views: Sequence[TrainingView], sh_degree: int, budget_s: float) -> TouchChoice:
         """The candidates' scores within ``budget_s`` (blocking; H_train first, timed apart as ``h_train``)."""
         h_train = None
         if self.cache is not None and cands:
@@ -112,7 +115,7 @@ class TouchStage:
         sel = self.strategy.select(cands, model, h_train, budget_s)
         ranked = sel.ranked()
         order = ranked + [i for i in range(len(cands)) if i not in ranked and self.strategy.name != "none"]
-        return TouchChoice(cands, sel, order)
+        return TouchChoice(cands, sel, order, obstacles)
 
     def _record_selection(self, k: int, choice: TouchChoice) -> None:
         run, sel = self.run, choice.selection
@@ -144,9 +147,10 @@ class TouchStage:
             run.pre_touch_model = snapshot
             run.stats.pre_touch_eval = await evaluate_heldout(run)
         with run.stats.timed("touch_candidates"):
-            cands = await asyncio.to_thread(self.candidates, snapshot, state.joint_positions)
+            cands, obstacles = await asyncio.to_thread(self.candidates, snapshot, state.joint_positions)
         with soft_budget("touch_selection", b.touch_selection_budget_s, run.events):
-            choice = await asyncio.to_thread(self.select, cands, snapshot, views, sh, b.touch_selection_budget_s)
+            choice = await asyncio.to_thread(self.select, cands, obstacles, snapshot, views, sh,
+                                             b.touch_selection_budget_s)
         run.stats.touch_selection_s.append(choice.selection.elapsed)
         self._record_selection(k, choice)
         if not choice.order:
@@ -163,8 +167,13 @@ class TouchStage:
         run, cfg = self.run, self.run.cfg
         for rank, i in enumerate(choice.order[: cfg.touch.max_attempts]):
             cand = choice.candidates[i]
+            plan = await self._plan(cand, choice.obstacles)
+            if plan is None:
+                run.events.emit(Event("fallback", STAGE, f"candidate {i}: no joint move to its clearance pose keeps "
+                                      "the gel off the object", {"round": k, "candidate": i}))
+                continue
             try:
-                out = await self._guarded(cand)
+                out = await self._guarded(plan)
             except ArmFaultError as exc:
                 raise CriticalFailure(f"touch: arm fault: {exc}") from exc
             except TactileSilentError as exc:
@@ -198,7 +207,18 @@ class TouchStage:
             return
         run.events.emit(Event("failure", STAGE, f"touch round {k}: no candidate gave a touch", {"round": k}))
 
-    async def _guarded(self, cand: TouchCandidate) -> TouchOutcome:
+    async def _plan(self, cand: TouchCandidate, obstacles: np.ndarray) -> TouchPlan | None:
+        """The candidate's plan from where the arm is now, through a via pose when the direct joint move would
+        sweep the gel through the object (touch.transfer); None when no such move is found."""
+        cfg = self.run.cfg
+        if cand.q_clearance is None:
+            return TouchPlan.from_candidate(cand, cfg.touch)
+        q_now = (await self.run.rig.arm.state()).joint_positions
+        via = await asyncio.to_thread(plan_transfer, self.planner.kin, cfg.planning, cfg.touch, q_now,
+                                      cand.q_clearance, self.T_tcp_tactile, obstacles)
+        return None if via is None else TouchPlan.from_candidate(cand, cfg.touch, tuple(via))
+
+    async def _guarded(self, plan: TouchPlan) -> TouchOutcome:
         """One guarded touch under its hard budget; the training steps it overlapped go to touch_windows."""
         run, cfg = self.run, self.run.cfg
         a = cfg.arm
@@ -208,7 +228,7 @@ class TouchStage:
         try:
             with run.stats.timed("touch"):
                 async with hard_budget("touch", cfg.supervisor.budgets.touch_timeout_s, run.events):
-                    return await guard.run(TouchPlan.from_candidate(cand, cfg.touch))
+                    return await guard.run(plan)
         finally:
             cap = run.thread.max_steps if run.thread is not None else step0
             run.stats.touch_windows.append((step0, run.step(), cap))

@@ -1,9 +1,10 @@
 """The guarded touch: clearance -> standoff -> approach along the gel axis until contact -> press -> capture
 -> retract.
 
-    move_joints(q_clearance)           (with a clearance pose) monitor on: contact is "early_contact"
-    move_linear(standoff, transfer)    ... straight in along the normal; monitored the same way
-      (without a clearance pose: move_to_pose(standoff), monitored)
+    move_joints(q_via..., q_clearance) (with a clearance pose) monitor on: contact is "early_contact"
+    move_linear(standoff, transfer)    ... straight in along the normal, monitored: contact here is a touch
+                                       nearer than expected (press, capture, straight back out)
+      (without a clearance pose: move_to_pose(standoff), monitored: contact is "early_contact")
     fresh no-contact reference frame at the standoff
     move_linear(end, approach_speed)   monitor: deformation > contact_threshold -> arm.stop()
     move_linear(+press_m, press_speed) the press (monitor: stop before max_press_depth_m)
@@ -18,8 +19,8 @@ travel along the gel axis, the clearance pose on that line).
 
 Outcomes (:class:`TouchOutcome`): ``contact`` (frame and radial depth at rest, deformation, arm
 pose), ``no_contact`` (the full travel ran without contact; retracted), ``early_contact`` (contact
-on the way to the standoff or already at it; stopped, backed off to the clearance pose or
-``standoff_m``). A tactile sensor silent for ``sensor_timeout_s`` during a monitored move stops the
+on a joint move, on the way to a standoff without a clearance pose, or already at the standoff;
+stopped, backed off ``standoff_m`` the way the arm came). A tactile sensor silent for ``sensor_timeout_s`` during a monitored move stops the
 arm and raises :class:`TactileSilentError` (during the approach and the press after retracting to
 the standoff), and so does one silent for ``frame_timeout_s`` while a reference or capture frame is
 awaited; a bad frame does the same with its DataError; a failure at the press or the capture
@@ -73,11 +74,13 @@ class TouchPlan:
     speed_m_s: float
     T_base_tcp_clearance: np.ndarray | None = None  # [4, 4] on the approach line before the standoff
     q_clearance: np.ndarray | None = None  # [7] joints there (else the arm's own IK: move_to_pose)
+    q_via: tuple[np.ndarray, ...] = ()  # joint waypoints moved through before the clearance pose
 
     @classmethod
-    def from_candidate(cls, candidate: TouchCandidate, cfg: TouchConfig) -> TouchPlan:
+    def from_candidate(cls, candidate: TouchCandidate, cfg: TouchConfig,
+                       q_via: tuple[np.ndarray, ...] = ()) -> TouchPlan:
         return cls(candidate.T_base_tcp_standoff, candidate.T_base_tcp_end, cfg.standoff_m, cfg.approach_speed_m_s,
-                   candidate.T_base_tcp_clearance, candidate.q_clearance)
+                   candidate.T_base_tcp_clearance, candidate.q_clearance, tuple(q_via))
 
     @property
     def travel_m(self) -> float:
@@ -209,8 +212,12 @@ class GuardedTouch:
         first = await self._read(cfg.frame_timeout_s)
         meter0 = ContactMeter(self.depth, first, cfg)
         early = await self._to_standoff(plan, meter0, start)
-        if early is not None:
+        if isinstance(early, TouchOutcome):
             return early
+        if early is not None:  # on the straight way in: the surface is nearer than expected; a touch all the same
+            return await self._touch_from(plan, meter0, early, via_standoff=False,
+                                          note=f"contact {cfg.standoff_m * 1e3:.0f}+ mm before the expected surface, "
+                                               "on the way in to the standoff")
         reference = await self._frame_after(time.monotonic_ns())
         deformation, radial = await asyncio.to_thread(meter0.measure, reference)
         if deformation > cfg.contact_threshold:
@@ -221,7 +228,12 @@ class GuardedTouch:
         timeout = self._linear_timeout(plan.travel_m, plan.speed_m_s)
         hit = await self._monitored(self.arm.move_linear(plan.T_base_tcp_end, plan.speed_m_s, timeout), meter,
                                     plan.T_base_tcp_standoff)
-        out = TouchOutcome("no_contact", reference, meter.reference_depth)
+        return await self._touch_from(plan, meter, hit)
+
+    async def _touch_from(self, plan: TouchPlan, meter: ContactMeter, hit: _Contact | None, via_standoff: bool = True,
+                          note: str | None = None) -> TouchOutcome:
+        """After the monitored way in stopped (``hit``) or ran out: press, capture, then retract (always)."""
+        out = TouchOutcome("no_contact", meter.reference, meter.reference_depth, events=[note] if note else [])
         try:  # whatever the press or the capture meets (a silent sensor, a bad frame), the arm retracts
             if hit is None:
                 out.events.append(f"no contact within {plan.travel_m * 1e3:.1f} mm of travel")
@@ -230,12 +242,15 @@ class GuardedTouch:
                 await self._press(plan, meter)
                 await self._capture(out, meter, hit, plan)
         finally:
-            await self._retract(plan)
+            await self._retract(plan, via_standoff)
         return out
 
-    async def _to_standoff(self, plan: TouchPlan, meter: ContactMeter, start: np.ndarray) -> TouchOutcome | None:
-        """Clearance pose (joint space) then straight in to the standoff, or straight to the standoff pose;
-        an early-contact outcome (backed off) when the monitor saw contact on the way."""
+    async def _to_standoff(self, plan: TouchPlan, meter: ContactMeter, start: np.ndarray
+                           ) -> TouchOutcome | _Contact | None:
+        """Via poses and the clearance pose (joint space), then straight in to the standoff; or straight to the
+        standoff pose. An early-contact outcome (backed off) when the monitor saw contact on a joint move (or
+        on the way to the standoff without a clearance pose); the contact (arm stopped) when it saw it on
+        the straight way in from the clearance pose; None at the standoff."""
         if plan.T_base_tcp_clearance is None:
             self._phase("standoff")
             early = await self._monitored(self.arm.move_to_pose(plan.T_base_tcp_standoff, self.move_timeout_s),
@@ -243,20 +258,20 @@ class GuardedTouch:
             return None if early is None else await self._early(early, meter, start, plan,
                                                                 "contact during the standoff move")
         self._phase("clearance")
-        move = (self.arm.move_joints(plan.q_clearance, self.move_timeout_s) if plan.q_clearance is not None
-                else self.arm.move_to_pose(plan.T_base_tcp_clearance, self.move_timeout_s))
-        early = await self._monitored(move, meter, None)
-        if early is not None:
-            return await self._early(early, meter, start, plan, "contact during the move to the clearance pose")
+        targets = [("joints", q) for q in (*plan.q_via, plan.q_clearance) if q is not None]
+        if plan.q_clearance is None:
+            targets.append(("pose", plan.T_base_tcp_clearance))
+        for kind, target in targets:
+            move = (self.arm.move_joints(target, self.move_timeout_s) if kind == "joints"
+                    else self.arm.move_to_pose(target, self.move_timeout_s))
+            early = await self._monitored(move, meter, None)
+            if early is not None:
+                return await self._early(early, meter, start, plan, "contact during the move to the clearance pose")
         self._phase("standoff")
         d = float(np.linalg.norm(plan.T_base_tcp_standoff[:3, 3] - plan.T_base_tcp_clearance[:3, 3]))
         v = self.cfg.transfer_speed_m_s
-        early = await self._monitored(self.arm.move_linear(plan.T_base_tcp_standoff, v, self._linear_timeout(d, v)),
-                                      meter, None)
-        if early is None:
-            return None
-        return await self._early(early, meter, plan.T_base_tcp_clearance, plan, "contact during the standoff move",
-                                 max_back_m=d + self.cfg.standoff_m)
+        return await self._monitored(self.arm.move_linear(plan.T_base_tcp_standoff, v, self._linear_timeout(d, v)),
+                                     meter, None)
 
     async def _travel(self, plan: TouchPlan) -> float:
         """How far along the approach from the standoff the TCP is now."""
@@ -300,12 +315,14 @@ class GuardedTouch:
             out.events.append(f"press {deformation * 1e3:.2f} mm beyond touch.max_press_depth_m "
                               f"{cfg.max_press_depth_m * 1e3:.2f} mm")
 
-    async def _retract(self, plan: TouchPlan) -> None:
-        """Back to the standoff, then out to the clearance pose (if any)."""
+    async def _retract(self, plan: TouchPlan, via_standoff: bool = True) -> None:
+        """Back to the standoff (unless the touch was before it), then out to the clearance pose (if any)."""
         self._phase("retract")
-        await self._linear_to(plan.T_base_tcp_standoff, self.cfg.retract_speed_m_s)
+        if via_standoff or plan.T_base_tcp_clearance is None:
+            await self._linear_to(plan.T_base_tcp_standoff, self.cfg.retract_speed_m_s)
         if plan.T_base_tcp_clearance is not None:
-            await self._linear_to(plan.T_base_tcp_clearance, self.cfg.transfer_speed_m_s)
+            await self._linear_to(plan.T_base_tcp_clearance, self.cfg.retract_speed_m_s if not via_standoff
+                                  else self.cfg.transfer_speed_m_s)
 
     async def _linear_to(self, T: np.ndarray, speed: float) -> None:
         now = (await self.arm.state()).T_base_tcp
