@@ -537,7 +537,7 @@ class SupervisorConfig(Section):
     heldout_views: int = Field(8, ge=0, le=10_000, description="twins only: held-out views, never trained on (<= 1e4)")
     out_dir: str = Field("runs", description="sessions are written under this folder")
     pose_check: PoseCheckConfig = Field(default_factory=PoseCheckConfig)
-    touches_to_add: int = Field(0, ge=0, le=10_000, description="touches added after the vision phase (0: none)")
+    touches_to_add: int = Field(0, ge=0, le=10_000, description="touches added after the vision phase (0: none; at most 1e4)")
     select_touch_every: int = Field(100, gt=0, description="training steps between touch selections")
     touch_failure: Literal["end_touches", "abort"] = Field(
         "end_touches", description="a tactile sensor that fails during a touch (silent, bad frames): end the touch "
