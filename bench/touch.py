@@ -1,34 +1,58 @@
-"""Next Best Touch benchmarks. ``--quick``: the cost of one touch selection.
+"""Next Best Touch benchmarks: the full protocol (``bench/results/touch.json``), and ``--quick``: one selection's cost.
 
+    python -m bench.touch [--split dev|test] [--seeds ...] [--scenes mirror-like bunny] [--touches 10]
+                          [--param KEY=VALUE ...] [--small] [--jobs 2 | --ray ADDRESS|auto] [--resume] [--name N]
+    python -m bench.touch --report bench/results/touch.json      (re-render the Markdown, marking a stale file)
     python -m bench.touch --quick [--threads N] [--gaussians 10000] [--candidates 20]
 
-Model: the sim bunny (scene ``bunny``, seed 0) covered by flat Gaussians (80 % on the object, object
-logit +4; 20 % on the table around it, logit -4), H_train of 6 vision views around it (not timed).
-Candidates: ``TouchPlanner.generate`` (IK reachability; timed apart, it is not part of the selection).
-Figure: ``FisherTouchStrategy.select`` over the candidates, no budget (every candidate scored), the
-median of alternating runs. Baseline, in the same run: the same pulled-back touch cameras scored by
-the view scorer, ``fisher.selection.FisherStrategy`` with depth-only weights and the object mask on
-the whole model (RGB + object channel); its scores must equal the touch scorer's. Target: 20
-candidates within 1 s at 10k Gaussians.
+Protocol (issue 13, bench/touch_run.py): per scene and seed a fixed vision phase (the same views, model and
+steps for every method), then ``--touches`` touches by ``none`` / ``random-touch`` / ``fisher-touch`` with the
+same steps; held-out D-ABS-O and PSNR, the surface error against the object's true surface samples, the
+top-quartile fraction of the touches; paired differences with 95 % CIs, a Markdown table and a PNG (touch
+locations over the pre-touch error map). Seeds 100-199 are for development and parameter choice (``--split
+dev``, the default: seeds 100-101), seeds 0-4 the test set (``--split test``) for the committed results;
+seeds outside a split are refused, and so are ``--param`` overrides on the test split (its parameters are
+``PARAMS``, chosen on dev seeds). Runs go through bench.sweep (a local pool of ``--jobs`` processes, or Ray), one
+record per (scene, seed) in runs/sweeps/<name>/ (``--resume`` skips finished ones); results carry the commit,
+the config and the command line.
 
-Writes ``bench/results/touch_selection.json`` (one row: figures, commit, load average). The full protocol of
-``python -m bench.touch`` (scenes x strategies x seeds, ``bench/results/touch.json``) is not built yet.
+``--quick``: the cost of one touch selection. Model: the sim bunny (scene ``bunny``, seed 0) covered by flat
+Gaussians (80 % on the object, object logit +4; 20 % on the table around it, logit -4), H_train of 6 vision
+views around it (not timed). Candidates: ``TouchPlanner.generate`` (IK reachability; timed apart, it is not
+part of the selection). Figure: ``FisherTouchStrategy.select`` over the candidates, no budget (every candidate
+scored), the median of alternating runs. Baseline, in the same run: the same pulled-back touch cameras scored
+by the view scorer, ``fisher.selection.FisherStrategy`` with depth-only weights and the object mask on the whole
+model (RGB + object channel); its scores must equal the touch scorer's. Target: 20 candidates within 1 s at 10k
+Gaussians. Writes ``bench/results/touch_selection.json``.
 """
 
 from __future__ import annotations
 
-import argparse
 import os
-import subprocess
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: spinning OpenMP workers stall IK on busy cores
+
+import argparse
+import json
+import math
+import sys
 import time
+from dataclasses import asdict
+from pathlib import Path
 
 import numpy as np
 import torch
 from rich.console import Console
+from rich.progress import Progress
 from rich.table import Table
 
-from bench.common import median, set_threads, write_results
+from bench.common import RESULTS_DIR, git_commit, median, provenance, set_threads, write_results
+from bench.nbv_setup import bench_config
+from bench.sweep import SweepError, Task, make_executor, run_sweep
+from bench.touch_run import TouchSizes, touch_config
+from bench.touch_stats import must_reach, paired_all, summarise, write_markdown, write_plot
 from nbs_edge.config import FisherConfig, NbsConfig
+from nbs_edge.errors import ConfigError
 from nbs_edge.fisher.params import GaussianParams
 from nbs_edge.fisher.scoring import HTrain
 from nbs_edge.fisher.selection import FisherStrategy, SelectionContext
@@ -42,17 +66,6 @@ from nbs_edge.touch.selection import DEPTH_ONLY, FisherTouchStrategy
 from nbs_edge.touch.supervision import z_to_normal_quats
 
 TARGET_S = 1.0
-
-
-def git_commit() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                             cwd=os.path.dirname(__file__)).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                               text=True, cwd=os.path.dirname(__file__)).stdout.strip()
-        return out + ("-dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def sample_mesh(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator
@@ -168,17 +181,157 @@ def quick(args: argparse.Namespace, console: Console) -> dict:
     return result
 
 
-def main(argv: list[str] | None = None) -> dict:
+SCENES = ["mirror-like", "bunny"]
+SPLITS = {"dev": range(100, 200), "test": range(0, 5)}
+DEFAULT_SEEDS = {"dev": [100, 101], "test": [0, 1, 2, 3, 4]}
+PARAMS: dict = {}  # chosen on dev seeds (bench/results/touch_notes.md); the test split runs with these
+SMALL = {"width": 64, "height": 48, "vision_views": 6, "eval_views": 10, "vision_steps": 300, "select_touch_every": 40,
+         "tail_steps": 80, "candidates": 10, "max_gaussians": 2000}
+
+
+def parse_param(text: str) -> tuple[str, float | int | str]:
+    key, sep, value = text.partition("=")
+    if not sep:
+        raise ConfigError(f"touch: --param wants KEY=VALUE, got {text!r}")
+    for cast in (int, float):
+        try:
+            return key, cast(value)
+        except ValueError:
+            pass
+    return key, value
+
+
+def check_seeds(split: str, seeds: list[int]) -> None:
+    bad = [s for s in seeds if s not in SPLITS[split]]
+    if bad:
+        r = SPLITS[split]
+        raise ConfigError(f"touch: seeds {bad} are not in the {split} split ({r.start}-{r.stop - 1}); parameters are "
+                          "chosen on dev seeds only and the test seeds are for the committed results")
+
+
+def result_document(records: list[dict], seeds: list[int], sizes: TouchSizes, meta: dict) -> tuple[dict, dict]:
+    """(the touch.json document, the error maps for the figure) from the sweep records."""
+    runs = [r for rec in records for r in rec["result"]["runs"]]
+    pairs = paired_all(runs)
+    pre: dict[str, dict] = {}
+    maps: dict[str, dict] = {}
+    for rec in records:
+        res = rec["result"]
+        pre.setdefault(res["scene"], []).append(res["pre_touch"])
+        if res["scene"] not in maps:
+            maps[res["scene"]] = {**res["error_map"], "seed": res["seed"],
+                                  "touch_uv": {r["method"]: r["touch_uv"] for r in res["runs"]}}
+    pre_mean = {s: {k: float(np.nanmean([p[k] for p in ps])) for k in ("d_abs_o", "psnr", "surface_err_m")}
+                for s, ps in pre.items()}
+    doc = {"scenes": summarise(runs), "seeds": seeds, "touches": sizes.touches, "commit": meta.pop("commit"),
+           "paired": pairs, "must_reach": must_reach(pairs), "pre_touch": pre_mean, "sizes": asdict(sizes), **meta,
+           "runs": runs, "task_seconds": [rec["seconds"] for rec in records]}
+    return doc, maps
+
+
+def full(args: argparse.Namespace, argv: list[str] | None, console: Console) -> None:
+    try:
+        seeds = args.seeds if args.seeds is not None else DEFAULT_SEEDS[args.split]
+        check_seeds(args.split, seeds)
+        overrides = dict(parse_param(p) for p in args.param)
+        if overrides and args.split == "test":
+            raise ConfigError("touch: --param chooses parameters: dev seeds only (the test split runs PARAMS)")
+        executor = make_executor(args.ray, args.jobs)
+    except (ConfigError, SweepError) as exc:
+        console.print(f"[red]{exc}[/red]")
+        raise SystemExit(2) from None
+    params = {**PARAMS, **overrides}
+    sizes = TouchSizes(**{**(SMALL if args.small else {}), "touches": args.touches})
+    name = args.name or ("touch" if args.split == "test" else "touch_dev")
+    tasks = [Task(f"{scene}/s{seed}", "bench.touch_run:run_task",
+                  {"scene": scene, "seed": seed, "sizes": asdict(sizes), "params": params}, args.threads)
+             for scene in args.scenes for seed in seeds]
+    bench_cfg = touch_config(bench_config(args.scenes[0], sizes.nbv_sizes(), "auto", seeds[0]), params)
+    prov = provenance(["bench.touch", *(sys.argv[1:] if argv is None else argv)],
+                      {"sizes": asdict(sizes), "params": params, "scenes": args.scenes,
+                       "bench_config": bench_cfg.model_dump(mode="json", by_alias=True)})
+    meta = {"split": args.split, "params": params, "threads": args.threads,
+            "executor": "ray" if args.ray else f"local x{args.jobs}", **prov}
+    t0 = time.perf_counter()
+    with Progress(console=console) as bar:
+        task_bar = bar.add_task(name, total=len(tasks))
+
+        def show(rec: dict, resumed: bool) -> None:
+            res = rec["result"]
+            d = {r["method"]: r["d_abs_o"] * 1e3 for r in res["runs"]}
+            tag = " (resumed)" if resumed else f" ({rec['seconds']:.0f} s)"
+            bar.console.print(f"{rec['key']:24s} D-ABS-O mm " + " ".join(f"{m} {v:.2f}" for m, v in d.items()) + tag)
+            bar.advance(task_bar)
+
+        records = run_sweep(tasks, Path("runs/sweeps") / name, executor, args.resume, show)
+    meta["minutes"] = (time.perf_counter() - t0) / 60
+    doc, maps = result_document(records, seeds, sizes, meta)
+    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
+    (RESULTS_DIR / f"{name}.json").write_text(json.dumps(nan_to_none(doc), indent=1, allow_nan=False) + "\n")
+    write_markdown(doc, RESULTS_DIR / f"{name}.md")
+    write_plot(doc, maps, RESULTS_DIR / f"{name}.png")
+    for label, v in doc["must_reach"].items():
+        console.print(f"{label}: {v}")
+    console.print(f"{meta['minutes']:.1f} min; wrote {RESULTS_DIR / name}.{{json,md,png}}")
+
+
+def nan_to_none(v):
+    """``v`` with NaN / inf floats as None and numpy scalars as Python ones (strict JSON: ``null``)."""
+    if isinstance(v, dict):
+        return {k: nan_to_none(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [nan_to_none(x) for x in v]
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def read_document(path: Path) -> dict:
+    """A touch.json document with its summary figures' nulls back as NaN (what ``write_markdown`` expects)."""
+    doc = json.loads(path.read_text())
+    for section in (doc.get("scenes", {}), doc.get("pre_touch", {})):
+        for methods in section.values():
+            for k, v in methods.items():
+                if isinstance(v, dict):
+                    methods[k] = {m: math.nan if x is None else x for m, x in v.items()}
+                elif v is None:
+                    methods[k] = math.nan
+    return doc
+
+
+def main(argv: list[str] | None = None) -> dict | None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="touch selection cost only (the full protocol is not built)")
-    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--quick", action="store_true", help="touch selection cost only")
+    ap.add_argument("--threads", type=int, default=None, help="torch threads (--quick: all cores; runs: 1)")
     ap.add_argument("--gaussians", type=int, default=10_000)
     ap.add_argument("--candidates", type=int, default=20)
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--split", choices=list(SPLITS), default="dev")
+    ap.add_argument("--seeds", type=int, nargs="+", default=None)
+    ap.add_argument("--scenes", nargs="+", default=SCENES, choices=SCENES)
+    ap.add_argument("--touches", type=int, default=10)
+    ap.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                    help="config override for a dev study, e.g. train.losses.touch_depth=10")
+    ap.add_argument("--small", action="store_true", help="smaller images and schedule (dev studies)")
+    ap.add_argument("--jobs", type=int, default=2, help="local worker processes")
+    ap.add_argument("--ray", default=None, metavar="ADDRESS", help="run as Ray tasks on this cluster (or 'auto')")
+    ap.add_argument("--resume", action="store_true", help="skip (scene, seed) runs whose record exists")
+    ap.add_argument("--name", default=None, help="results file stem")
+    ap.add_argument("--report", default=None, metavar="JSON", help="re-render the Markdown of a results file")
     args = ap.parse_args(argv)
-    if not args.quick:
-        ap.error("the full touch protocol (scenes x strategies x seeds) is not built yet; use --quick")
     console = Console()
+    if args.report:
+        doc = read_document(Path(args.report))
+        out = Path(args.report).with_suffix(".md")
+        write_markdown(doc, out)
+        console.print(f"wrote {out}")
+        return None
+    if not args.quick:
+        args.threads = args.threads or 1
+        full(args, argv, console)
+        return None
     result = quick(args, console)
     console.print(f"wrote {write_results('touch_selection', [result])}")
     return result

@@ -55,6 +55,7 @@ class TouchTruth:
     points: np.ndarray
     normals: np.ndarray
     object_points: np.ndarray  # [M, 3] the target object's surface samples (metrics)
+    object_normals: np.ndarray | None = None  # [M, 3] their outward normals
 
 
 @runtime_checkable

@@ -93,8 +93,8 @@ class SimTruth:
         scene = self.world.scene
         pts, nrm = sample(scene.objects, scene.seed)
         targets = [o for o in scene.objects if o.is_target]
-        obj_pts = sample(targets, scene.seed + 1)[0] if targets else np.zeros((0, 3))
-        return TouchTruth(pts, nrm, obj_pts)
+        obj_pts, obj_nrm = sample(targets, scene.seed + 1) if targets else (np.zeros((0, 3)), np.zeros((0, 3)))
+        return TouchTruth(pts, nrm, obj_pts, obj_nrm)
 
     def tactile_depth(self, sensor: Any) -> SimTactileDepth | None:
         """The simulated depth network of a SimTactile twin (None for any other tactile device)."""

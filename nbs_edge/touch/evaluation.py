@@ -5,30 +5,33 @@
 - ``surface_error``: the mean distance from the object's true surface samples to the nearest Gaussian
   centre with opacity > 0.5 (``forward``), and from the object's Gaussians (object probability and
   opacity > 0.5) to the nearest true surface sample (``reverse``).
-- ``ErrorField``: the pre-touch object depth error of every held-out object pixel placed on the true
-  surface (back-projected with the true depth). ``top_quartile_fraction``: the share of touches whose
-  error there (mean over the field's points within ``radius_m`` of the contact centre) is in the
-  field's top quartile, "touches go to the hole-like areas" made a number; touches no held-out view
-  sees are not counted.
+- ``local_errors``: the object depth error of a model at surface points, each seen by a probe camera
+  ``PROBE_DISTANCE_M`` out along its normal (the true depth and object mask rendered there by the caller's
+  ``ProbeTruth``), averaged over the central ``PROBE_WINDOW_PX`` pixels (about a touch patch).
+  ``top_quartile_fraction``: the share of touches whose pre-touch local error is in the top quartile of
+  the local errors at area-uniform samples of the true object surface: "touches go to the hole-like
+  areas" made a number.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable
 
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from nbs_edge.geometry import inverse, transform_points
+from nbs_edge.geometry import PinholeCamera, inverse, look_at, transform_points
 from nbs_edge.splat.model import Gaussians
 from nbs_edge.splat.views import TrainingView
 from nbs_edge.touch.candidates import object_probability
 
 OPAQUE = 0.5
-TOUCH_RADIUS_M = 0.005  # a touch's patch: its error is read within this of the contact centre
+PROBE_DISTANCE_M = 0.2
+PROBE_WINDOW_PX = 7  # of a 32 px, 12 deg probe: about 9 mm at 0.2 m, a touch patch
+PROBE_SIZE_PX, PROBE_FOV_DEG = 32, 12.0
+ProbeTruth = Callable[[np.ndarray], TrainingView]  # T_world_camera -> a view with the true depth and object mask
 
 
 def object_depth_error(model: Gaussians, view: TrainingView, backend: str = "auto") -> np.ndarray:
@@ -54,51 +57,44 @@ def surface_error(model: Gaussians, truth_points: np.ndarray) -> tuple[float, fl
     return forward, reverse
 
 
-@dataclass(frozen=True, eq=False)
-class ErrorField:
-    """Object depth errors placed on the true surface."""
-
-    points: np.ndarray  # [P, 3] base frame
-    errors: np.ndarray  # [P] m
-
-    @property
-    def top_quartile(self) -> float:
-        return float(np.quantile(self.errors, 0.75)) if len(self.errors) else math.nan
-
-    def at(self, point: np.ndarray, radius_m: float = TOUCH_RADIUS_M) -> float:
-        """Mean error within ``radius_m`` of ``point`` [3] (NaN when no held-out pixel lies there)."""
-        if not len(self.points):
-            return math.nan
-        idx = cKDTree(self.points).query_ball_point(np.asarray(point, dtype=np.float64), radius_m)
-        return float(self.errors[idx].mean()) if idx else math.nan
+def probe_camera() -> PinholeCamera:
+    """The probe's pinhole: ``PROBE_SIZE_PX`` square, ``PROBE_FOV_DEG`` across."""
+    return PinholeCamera.from_fov(PROBE_SIZE_PX, PROBE_SIZE_PX, PROBE_FOV_DEG)
 
 
-def error_field(model: Gaussians, views: Sequence[TrainingView], backend: str = "auto") -> ErrorField:
-    """The object depth error of ``model`` at every held-out object pixel, on the true surface."""
-    pts, errs = [], []
-    for v in views:
-        e = object_depth_error(model, v, backend)
-        rows, cols = np.nonzero(np.isfinite(e))
-        if not len(rows):
-            continue
-        uv = np.stack([cols + 0.5, rows + 0.5], axis=1)
-        cam_pts = v.camera.unproject(uv, v.depth.numpy()[rows, cols])
-        pts.append(transform_points(v.T_world_camera, cam_pts))
-        errs.append(e[rows, cols])
-    if not pts:
-        return ErrorField(np.zeros((0, 3)), np.zeros(0))
-    return ErrorField(np.concatenate(pts), np.concatenate(errs))
+def probe_pose(point: np.ndarray, normal: np.ndarray, distance_m: float = PROBE_DISTANCE_M) -> np.ndarray:
+    """T_world_camera [4, 4] of a probe camera ``distance_m`` out along ``normal`` [3], looking back at ``point`` [3]."""
+    n = np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)
+    up = (0.0, 0.0, 1.0) if abs(n[2]) < 0.95 else (1.0, 0.0, 0.0)
+    return look_at(np.asarray(point, dtype=np.float64) + distance_m * n, point, up)
 
 
-def top_quartile_fraction(field: ErrorField, touch_points: Sequence[np.ndarray],
-                          radius_m: float = TOUCH_RADIUS_M) -> tuple[float, int]:
-    """(share of the seen touches in the top quartile, how many were seen); NaN share when none was."""
-    q = field.top_quartile
-    at = [field.at(p, radius_m) for p in touch_points]
-    seen = [e for e in at if not math.isnan(e)]
-    if not seen or math.isnan(q):
-        return math.nan, len(seen)
-    return float(np.mean([e >= q for e in seen])), len(seen)
+def probe_error(model: Gaussians, view: TrainingView, window_px: int = PROBE_WINDOW_PX, backend: str = "auto") -> float:
+    """Mean object depth error in the central ``window_px`` square of a probe view (NaN: no object pixel there)."""
+    e = object_depth_error(model, view, backend)
+    h, w = e.shape
+    r0, c0 = (h - window_px) // 2, (w - window_px) // 2
+    win = e[r0:r0 + window_px, c0:c0 + window_px]
+    return float(np.nanmean(win)) if np.isfinite(win).any() else math.nan
+
+
+def local_errors(model: Gaussians, points: np.ndarray, normals: np.ndarray, truth: ProbeTruth,
+                 backend: str = "auto") -> np.ndarray:
+    """[N] the model's object depth error at surface points [N, 3] seen along their normals [N, 3]: the probe
+    view of each (``truth(T_world_camera)``: the true depth and object mask there) read in its central window."""
+    return np.array([probe_error(model, truth(probe_pose(p, n)), backend=backend)
+                     for p, n in zip(np.asarray(points), np.asarray(normals), strict=True)])
+
+
+def top_quartile_fraction(touch_errors: np.ndarray, reference_errors: np.ndarray) -> float:
+    """Share of the touches whose local error is at least the top-quartile threshold of the errors at reference
+    surface samples (NaN entries are not counted; NaN when nothing is left)."""
+    t = np.asarray(touch_errors, dtype=np.float64)
+    ref = np.asarray(reference_errors, dtype=np.float64)
+    t, ref = t[np.isfinite(t)], ref[np.isfinite(ref)]
+    if not len(t) or not len(ref):
+        return math.nan
+    return float(np.mean(t >= np.quantile(ref, 0.75)))
 
 
 def project(view: TrainingView, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
