@@ -363,9 +363,13 @@ class GuardedTouch:
             if frame.provenance.t_host_ns >= t_ns:
                 return frame
 
-    async def _watch(self, meter: ContactMeter, threshold: float) -> _Contact:
+    async def _watch(self, meter: ContactMeter, threshold: float, stop: asyncio.Event) -> _Contact:
+        """Read and measure frames until one is deformed past ``threshold``; ends (cancelled) once ``stop`` is set,
+        even when a read swallowed the cancellation."""
         while True:
             frame = await self.tactile.read(self.cfg.sensor_timeout_s)
+            if stop.is_set():
+                raise asyncio.CancelledError
             deformation, radial = await asyncio.to_thread(meter.measure, frame)
             if deformation > threshold:
                 return _Contact(frame, radial, deformation)
@@ -376,15 +380,16 @@ class GuardedTouch:
         the contact (arm stopped), or None when the move ended first. When the monitor fails (silent sensor,
         bad frame) the arm is stopped, moved back to ``back_to`` (if given) and the error raised."""
         move_task = asyncio.ensure_future(move)
+        stop = asyncio.Event()
         watch = asyncio.ensure_future(self._watch(meter, self.cfg.contact_threshold if threshold is None
-                                                  else threshold))
+                                                  else threshold, stop))
         try:
             done, _ = await asyncio.wait({move_task, watch}, return_when=asyncio.FIRST_COMPLETED)
         except asyncio.CancelledError:
-            await asyncio.shield(self._stop_and_reap(move_task, watch))
+            await asyncio.shield(self._stop_and_reap(move_task, watch, stop))
             raise
         if watch not in done:
-            await _cancel_until_done(watch)  # (a monitor that failed just as the move ended: ignored)
+            await _cancel_until_done(watch, stop)  # (a monitor that failed just as the move ended: ignored)
             move_task.result()  # the move's own error (fault, refusal, timeout) propagates
             return None
         await self._stop_and_reap(move_task, None)
@@ -398,7 +403,8 @@ class GuardedTouch:
                                      f"during a touch motion; arm stopped") from exc
         raise exc
 
-    async def _stop_and_reap(self, move_task: asyncio.Future, watch: asyncio.Future | None) -> None:
+    async def _stop_and_reap(self, move_task: asyncio.Future, watch: asyncio.Future | None,
+                             stop: asyncio.Event | None = None) -> None:
         """Stop the arm until the move has ended (a stop that reaches the arm while the move is still being
         planned or sent may be lost, so it is repeated every ``STOP_REPEAT_S``), then collect the move: an
         arm fault is raised; the stop's own error is expected."""
@@ -410,7 +416,7 @@ class GuardedTouch:
                     await self.arm.stop()
         finally:
             if watch is not None:
-                await _cancel_until_done(watch)
+                await _cancel_until_done(watch, stop)
             results = await asyncio.gather(move_task, return_exceptions=True)
         if isinstance(results[0], ArmFaultError):
             raise results[0]
@@ -424,9 +430,12 @@ class GuardedTouch:
                                        self._linear_timeout(d, self.cfg.retract_speed_m_s))
 
 
-async def _cancel_until_done(task: asyncio.Future) -> None:
-    """Cancel ``task`` until it has ended and collect it. Python 3.11's ``asyncio.wait_for`` (inside a device
-    read) swallows a cancellation that arrives as its read completes, and the monitor would then read on."""
+async def _cancel_until_done(task: asyncio.Future, stop: asyncio.Event | None = None) -> None:
+    """Set ``stop`` (the monitor ends after its next read) and cancel ``task`` until it has ended; collect it.
+    Python 3.11's ``asyncio.wait_for`` (inside a device read) swallows a cancellation that arrives as its read
+    completes, and the monitor would then read on."""
+    if stop is not None:
+        stop.set()
     while not task.done():
         task.cancel()
         await asyncio.wait({task}, timeout=STOP_REPEAT_S)

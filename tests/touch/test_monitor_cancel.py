@@ -22,7 +22,8 @@ class FlatDepth:
 
 
 class SwallowingTactile:
-    """Frames every 10 ms; every cancelled read returns a frame instead of ending (cancellation swallowed)."""
+    """Frames every 50 ms (a read spends far longer waiting than the monitor measuring, so the move ends during
+    a read even on a loaded machine); every cancelled read returns a frame instead of ending (cancellation swallowed)."""
 
     device_id = "dt1"
 
@@ -33,7 +34,7 @@ class SwallowingTactile:
         self.seq += 1
         frame = TactileFrame(np.zeros((N, N, 3), np.uint8), "c", Provenance.now("dt1", self.seq), CAM)
         try:
-            await asyncio.sleep(0.01)
+            await asyncio.sleep(0.05)
         except asyncio.CancelledError:
             self.swallowed += 1
             return frame
