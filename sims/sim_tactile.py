@@ -70,9 +70,9 @@ class SimTactile(SimStreamDevice[TactileFrame, TactileReading]):
     def _produce(self, seq: int) -> tuple[TactileFrame, TactileReading]:
         while self._silent() and not self._wake.wait(0.05):
             pass
+        prov = Provenance.now(self.device_id, seq)  # the exposure: the gel pose is read now, then rendered
         reading = self.world.touch()
-        frame = TactileFrame(reading.image, CALIBRATION_ID, Provenance.now(self.device_id, seq),
-                             reading.camera, reading.T_base_sensor.copy())
+        frame = TactileFrame(reading.image, CALIBRATION_ID, prov, reading.camera, reading.T_base_sensor.copy())
         self.last_frame_t = time.monotonic()
         return frame, reading
 
