@@ -128,3 +128,14 @@ def stale_banner(doc: dict) -> list[str]:
 def git_commit() -> str:
     """The checkout's HEAD commit ("unknown" outside git)."""
     return _git("rev-parse", "HEAD") or "unknown"
+
+
+def check_split_seeds(bench: str, splits: dict[str, range], split: str, seeds: list[int]) -> None:
+    """ConfigError unless every seed belongs to ``splits[split]`` (parameters are chosen on the dev split only)."""
+    from nbs_edge.errors import ConfigError
+
+    bad = [s for s in seeds if s not in splits[split]]
+    if bad:
+        r = splits[split]
+        raise ConfigError(f"{bench}: seeds {bad} are not in the {split} split ({r.start}-{r.stop - 1}); parameters "
+                          "are chosen on dev seeds only and the test seeds are only for the committed results")

@@ -38,7 +38,7 @@ import numpy as np  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.progress import Progress  # noqa: E402
 
-from bench.common import RESULTS_DIR, provenance  # noqa: E402
+from bench.common import RESULTS_DIR, check_split_seeds, provenance  # noqa: E402
 from bench.nbv_run import LAMBDAS, RESCORE_GRID, grid_key  # noqa: E402
 from bench.nbv_setup import Sizes, bench_config  # noqa: E402
 from bench.nbv_stats import (  # noqa: E402
@@ -66,11 +66,7 @@ QUICK = Sizes(width=48, height=36, capture_views=16, eval_views=6, candidates=4,
 
 def check_seeds(split: str, seeds: list[int]) -> None:
     """ConfigError unless every seed belongs to the split (dev 100-199, test 0-7)."""
-    bad = [s for s in seeds if s not in SPLITS[split]]
-    if bad:
-        r = SPLITS[split]
-        raise ConfigError(f"nbv: seeds {bad} are not in the {split} split ({r.start}-{r.stop - 1}); parameters are "
-                          "chosen on dev seeds only and the test seeds are only for the committed tables")
+    check_split_seeds("nbv", SPLITS, split, seeds)
 
 
 def make_tasks(scenes: list[str], seeds: list[int], methods: list[str], sizes: Sizes, hessian: str, sims: str,

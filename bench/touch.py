@@ -46,7 +46,15 @@ from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table
 
-from bench.common import RESULTS_DIR, git_commit, median, provenance, set_threads, write_results
+from bench.common import (
+    RESULTS_DIR,
+    check_split_seeds,
+    git_commit,
+    median,
+    provenance,
+    set_threads,
+    write_results,
+)
 from bench.nbv_setup import bench_config
 from bench.sweep import SweepError, Task, make_executor, run_sweep
 from bench.touch_run import TouchSizes, touch_config
@@ -202,11 +210,8 @@ def parse_param(text: str) -> tuple[str, float | int | str]:
 
 
 def check_seeds(split: str, seeds: list[int]) -> None:
-    bad = [s for s in seeds if s not in SPLITS[split]]
-    if bad:
-        r = SPLITS[split]
-        raise ConfigError(f"touch: seeds {bad} are not in the {split} split ({r.start}-{r.stop - 1}); parameters are "
-                          "chosen on dev seeds only and the test seeds are for the committed results")
+    """ConfigError unless every seed belongs to the split (dev 100-199, test 0-4)."""
+    check_split_seeds("touch", SPLITS, split, seeds)
 
 
 def result_document(records: list[dict], seeds: list[int], sizes: TouchSizes, meta: dict) -> tuple[dict, dict]:
