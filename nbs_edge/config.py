@@ -355,6 +355,10 @@ class LossConfig(Section):
     normal: float = Field(0.1, ge=0)
     flatten: float = Field(0.0, ge=0)
     mask_bce: float = Field(0.1, ge=0)
+    # touch views (depth-only): L1 depth weighted by a Gaussian around the contact centre
+    touch_depth: float = Field(1.0, ge=0, description="weight of the touch depth L1 on touch views")
+    touch_sigma_px: float = Field(16.0, gt=0, description="touch depth weight: Gaussian of the pixel distance to "
+                                  "the contact centre, this sigma (touch camera pixels)")
 
 
 class LearningRates(Section):
@@ -511,6 +515,10 @@ class BudgetConfig(Section):
     move_timeout_s: float = Field(30.0, gt=0)
     step_soft_budget_s: float = Field(0.5, gt=0, description="a training step slower than this is an overrun")
     acquisition_budget_s: float = Field(60.0, gt=0, description="selection + move + capture + priors + add")
+    touch_selection_budget_s: float = Field(2.0, gt=0, description="anytime touch scoring returns the best so far")
+    touch_timeout_s: float = Field(90.0, gt=0, description="one guarded touch (standoff, approach, capture, "
+                                   "retract): cancelled (arm stopped) past this")
+    touch_round_budget_s: float = Field(180.0, gt=0, description="selection + touches tried + measure + record + add")
 
 
 class PoseCheckConfig(Section):
@@ -535,6 +543,11 @@ class SupervisorConfig(Section):
     eval_views: int = Field(2, ge=0, description="... on this many of the held-out views (cheap)")
     out_dir: str = Field("runs", description="sessions are written under this folder")
     pose_check: PoseCheckConfig = Field(default_factory=PoseCheckConfig)
+    touches_to_add: int = Field(0, ge=0, le=10_000, description="touches added after the vision phase (0: none; at most 1e4)")
+    select_touch_every: int = Field(100, gt=0, description="training steps between touch selections")
+    touch_failure: Literal["end_touches", "abort"] = Field(
+        "end_touches", description="a tactile sensor that fails during a touch (silent, bad frames): end the touch "
+        "phase and finish the run, or abort the run")
 
 
 class RecordingConfig(Section):
@@ -578,8 +591,17 @@ class TouchConfig(Section):
     min_spacing_m: float = Field(0.004, ge=0, description="candidate surface points at least this far apart")
     gel_radius_m: float = Field(0.015, gt=0, description="radius of the gel hemisphere (tip = centre + r * axis)")
     standoff_m: float = Field(0.02, gt=0, description="pre-touch pose: gel tip this far from the expected surface")
+    clearance_m: float = Field(0.06, ge=0, description="the arm arrives at (joint space) and leaves from a pose this "
+                               "far beyond the standoff along the normal, moving straight between the two")
+    press_m: float = Field(0.0015, ge=0, description="after the approach stops at contact, press this much further "
+                           "(at press_speed_m_s, within max_overtravel_m and max_press_depth_m) before the capture")
+    press_speed_m_s: float = Field(0.005, gt=0, description="speed of that press")
+    sweep_margin_m: float = Field(0.01, ge=0, description="a joint move to a clearance pose keeps the gel centre "
+                                  "gel_radius_m + this from the model's object surface (else via a pose above it)")
+    sweep_samples: int = Field(24, ge=2, description="configurations checked along such a joint move")
     approach_speed_m_s: float = Field(0.01, gt=0, description="speed of the guarded approach along the normal")
     retract_speed_m_s: float = Field(0.02, gt=0, description="speed of the retract to the standoff pose")
+    transfer_speed_m_s: float = Field(0.03, gt=0, description="speed between the clearance and standoff poses")
     max_speed_m_s: float = Field(0.05, gt=0, validate_default=True, description="no touch motion is sent faster than this")
     max_overtravel_m: float = Field(0.01, gt=0, description="the approach ends at most this far past the surface")
     contact_threshold: float = Field(5e-4, gt=0, description="contact = gel deformation above this (m)")
@@ -594,6 +616,8 @@ class TouchConfig(Section):
     move_timeout_margin_s: float = Field(2.0, gt=0, description="touch move timeout = duration * 1.5 + this")
     table_clearance_m: float = Field(0.01, ge=0, description="gel at contact at least this far above the table")
     roll_samples: int = Field(4, gt=0, description="rolls about the gel axis tried for reachability")
+    max_attempts: int = Field(4, gt=0, description="candidates tried down the ranking (no contact, early contact, "
+                              "refused) before a touch round gives up")
     camera_size_px: int = Field(64, gt=0, description="touch camera: square image side (px)")
     camera_fov_deg: float = Field(45.0, gt=0, lt=180, description="touch camera: field of view")
     camera_offset_m: float = Field(0.03, gt=0, description="touch camera behind the gel centre along its axis (m)")
@@ -604,11 +628,16 @@ class TouchConfig(Section):
     max_radius_frac: float = Field(0.85, gt=0, le=1, description="tactile points within this fraction of the image "
                                    "circle radius (the gel rim is unreliable)")
     mesh_max_edge_m: float = Field(0.002, gt=0, description="mesh triangles with a longer edge are dropped")
+    gaussian_spacing_m: float = Field(0.001, gt=0, description="Gaussians added at a touch: one per voxel this size")
+    gaussian_knn: int = Field(3, gt=0, description="... their scale: mean distance to this many nearest of them")
+    gaussian_flatness: float = Field(0.2, gt=0, le=1, description="... the scale along the surface normal, relative")
+    gaussian_opacity: float = Field(0.9, gt=0, lt=1, description="... their initial opacity")
+    gaussian_object_logit: float = Field(4.0, description="... their object-mask logit (a touch is on the object)")
 
     @field_validator("max_speed_m_s")
     @classmethod
     def _speeds_below_cap(cls, v: float, info) -> float:
-        for name in ("approach_speed_m_s", "retract_speed_m_s"):
+        for name in ("approach_speed_m_s", "retract_speed_m_s", "transfer_speed_m_s", "press_speed_m_s"):
             if name in info.data and info.data[name] > v:
                 raise ValueError(f"{name} ({info.data[name]}) exceeds max_speed_m_s ({v})")
         return v

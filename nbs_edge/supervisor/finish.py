@@ -18,6 +18,7 @@ from nbs_edge.splat.views import TrainingView
 from nbs_edge.supervisor import exports, figures, report, turntable, visuals
 from nbs_edge.supervisor.acquisition import Acquisition
 from nbs_edge.supervisor.state import RunState
+from nbs_edge.supervisor.touch_figures import write_touch_report
 
 RENDER_ROWS = 4  # held-out views in renders_vs_gt.png
 UNCERTAINTY_ROWS = 3
@@ -129,6 +130,7 @@ def write_figures(run: RunState, acq: Acquisition, heldout_psnr: Sequence[tuple[
         figures.plot_selection_scores(acq.rounds, images, r / "selection_scores.png")
     turntable.write_turntable(model, turntable.turntable_poses(run.cfg.scene.object_center, heldout or views),
                               heldout[0].camera if heldout else cam, sh, run.trainer.backend, r / "turntable.gif")
+    write_touch_report(run, r)
 
 
 def render_rows(model: Any, views: Sequence[TrainingView], sh_degree: int, backend: str) -> list[figures.RenderRow]:

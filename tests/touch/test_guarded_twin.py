@@ -10,6 +10,7 @@ import pytest
 
 from nbs_edge import registry
 from nbs_edge.config import NbsConfig
+from nbs_edge.errors import DataError
 from nbs_edge.geometry import inverse
 from nbs_edge.sims import meshes
 from nbs_edge.sims.scenes import Scene, SceneObject, Texture, cell_objects
@@ -92,7 +93,7 @@ def test_touch_stops_within_2_mm_of_first_contact_and_measures_the_top():
             presses: list[float] = []
 
             def hook(name):
-                if name in ("capture", "retract"):
+                if name in ("press", "capture", "retract"):
                     presses.append(rig.gel_press())
 
             out = await rig.touch(hook).run(plan)
@@ -100,12 +101,16 @@ def test_touch_stops_within_2_mm_of_first_contact_and_measures_the_top():
 
     plan, out, presses, final = run(scenario())
     assert out.status == "contact", out.events
-    assert rig.phases == ["standoff", "approach", "capture", "retract"]
-    # first contact is at the planned surface travel (flat top); the arm stopped at most 2 mm later
-    overshoot = out.travel_m - plan.surface_travel_m
+    assert rig.phases == ["standoff", "approach", "press", "capture", "retract"]
+    # first contact is at the planned surface travel (flat top); the approach stopped at most 2 mm later
+    overshoot = out.contact_travel_m - plan.surface_travel_m
     assert 0.0 < overshoot <= 0.002, overshoot
     assert 0.0 < presses[0] <= 0.002 and abs(presses[0] - overshoot) < 2e-4  # the twin agrees
-    assert out.deformation_m > rig.cfg.touch.contact_threshold and not out.press_limit_exceeded
+    # then the deliberate press of touch.press_m, and the capture at rest there
+    press = rig.cfg.touch.press_m
+    assert abs(out.travel_m - out.contact_travel_m - press) < 3e-4
+    assert abs(presses[1] - presses[0] - press) < 3e-4
+    assert out.deformation_m > press and not out.press_limit_exceeded
     assert np.linalg.norm(final[:3, 3] - plan.T_base_tcp_standoff[:3, 3]) < 1e-3  # retracted
     # the measured touch: the box top, seen by the touch camera as a flat surface
     T_base_sensor = out.T_base_tcp @ np.asarray(rig.cfg.hand_eye.T_tcp_tactile)
@@ -219,7 +224,8 @@ def test_a_lost_stop_is_repeated_until_the_arm_stops():
     plan, out, stops = run(scenario())
     assert stops >= 2 and out.status == "contact"
     # at most one repeat period (STOP_REPEAT_S at the approach speed) later than a direct stop
-    assert 0.0 < out.travel_m - plan.surface_travel_m <= 0.002 + STOP_REPEAT_S * plan.speed_m_s + 5e-4
+    assert 0.0 < out.contact_travel_m - plan.surface_travel_m <= 0.002 + STOP_REPEAT_S * plan.speed_m_s + 5e-4
+    assert not out.press_limit_exceeded  # the press after the late stop is shortened to stay within the limit
 
 
 class Spy:
@@ -282,3 +288,54 @@ def test_plan_from_the_planner_has_the_configured_overtravel():
     assert gel[2, 3] - rig.cfg.touch.gel_radius_m == pytest.approx(TOP + rig.cfg.touch.standoff_m)
     assert np.allclose(inverse(plan.T_base_tcp_standoff) @ plan.T_base_tcp_end,
                        np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.03], [0, 0, 0, 1]]), atol=1e-12)
+
+
+class NanAfter:
+    """A depth model that starts returning NaN once ``bad`` is set (a network failing mid-touch)."""
+
+    def __init__(self, model):
+        self.model, self.bad = model, False
+        self.needs_reference = model.needs_reference
+
+    def predict(self, frame, reference=None):
+        d = self.model.predict(frame, reference)
+        return np.full_like(d, np.nan) if self.bad else d
+
+
+def test_a_bad_frame_at_the_capture_retracts_before_the_error():
+    rig = Rig()
+
+    async def scenario():
+        async with rig.arm, rig.tactile:
+            depth = NanAfter(rig.tactile.depth_model())
+
+            def hook(name):
+                if name == "capture":
+                    depth.bad = True
+
+            a = rig.cfg.arm
+            guard = GuardedTouch(rig.arm, rig.tactile, depth, rig.cfg.touch, a.workspace, a.max_cartesian_speed_m_s,
+                                 on_phase=hook)
+            plan = rig.plan(TOP)
+            with pytest.raises(DataError, match="NaN"):
+                await guard.run(plan)
+            return plan, (await rig.arm.state()).T_base_tcp, (await asyncio.to_thread(rig.world.touch)).in_contact
+
+    plan, final, touching = run(scenario())
+    assert np.linalg.norm(final[:3, 3] - plan.T_base_tcp_standoff[:3, 3]) < 1e-3 and not touching
+
+
+def test_a_sensor_silent_at_rest_is_a_tactile_silent_error_before_any_motion():
+    rig = Rig()
+
+    async def scenario():
+        async with rig.arm, rig.tactile:
+            q0 = rig.arm.joint_positions.copy()
+            rig.tactile.go_silent()
+            await asyncio.sleep(0.1)
+            with pytest.raises(TactileSilentError, match="at rest"):
+                await rig.touch().run(rig.plan(TOP))
+            return q0, rig.arm.joint_positions
+
+    q0, q1 = run(scenario())
+    assert np.allclose(q0, q1)
