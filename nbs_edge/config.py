@@ -58,6 +58,12 @@ class CameraConfig(Section):
     intrinsics_file: str | None = Field(
         None, description="intrinsics JSON from `nbs-edge calibrate intrinsics`; preferred over the factory "
         "calibration, refused when written for another camera serial")
+    use_depth: bool = Field(True, description="use the depth stream; False: no sensor depth reaches the priors "
+                            "(alignment has no metric scale; only depth_mode 'pearson' or 'none' apply)")
+    depth_reliable: bool = Field(
+        True, description="the sensor's metric depth can be trusted here; False (a sensor whose metric depth "
+        "disagrees with the priors, a specular scene): metric depth losses fall back to 'pearson' and the "
+        "free-space regulariser turns off, with an event")
 
 
 class TactileConfig(Section):
@@ -339,11 +345,40 @@ class DensifyConfig(Section):
     max_gaussians: int = Field(200_000, gt=0, le=20_000_000, description="hard cap on the model size (<= 2e7)")
 
 
+DEPTH_MODE_WEIGHTS = {"none": 0.0, "pearson": 0.1, "mse": 10.0, "l1": 1.0, "hybrid": 0.1}
+METRIC_DEPTH_MODES = ("mse", "l1", "hybrid")  # need the per-mask aligned depth, hence sensor depth
+
+
 class LossConfig(Section):
+    """Training losses. Depth supervision (``depth_mode``; chosen by ``python -m bench.depthloss``):
+
+    - ``pearson``: 1 - corr(rendered, globally aligned depth); scale-free (the paper's online choice), so
+      it shapes the depth but does not hold it to metric values.
+    - ``mse`` / ``l1``: against the per-mask aligned depth (metric; its errors are the alignment's).
+    - ``hybrid``: Pearson plus ``hybrid_metric_weight`` x a depth MSE against the per-mask aligned depth
+      weighted per pixel by its confidence (where a supported sensor reading agrees with it; none on
+      holes, flying pixels and a specular object flagged by ``priors.alignment.specular_object``).
+
+    When to switch to ``pearson`` (and ``floater_decay = 0``): a sensor whose metric depth disagrees with
+    the priors (a stereo camera with a per-frame scale error, a miscalibrated depth-colour registration),
+    or a specular scene (the sensor reports the reflection: ``mirror-like``). Setting
+    ``camera.depth_reliable = false`` does it by itself, with a ``fallback`` event.
+    """
+
     rgb_l1: float = Field(0.8, ge=0)
     ssim: float = Field(0.2, ge=0)
-    depth_mode: Literal["none", "mse", "l1", "pearson"] = "pearson"
-    depth_weight: float = Field(0.1, ge=0)
+    depth_mode: Literal["none", "mse", "l1", "pearson", "hybrid"] = "pearson"
+    depth_weight: float | None = Field(
+        None, ge=0, description="weight of the depth term (hybrid: of its Pearson term); None = the mode's "
+        "default: pearson 0.1, mse 10, l1 1, hybrid 0.1")
+    hybrid_metric_weight: float = Field(10.0, ge=0, description="hybrid: weight of the confidence-weighted "
+                                        "depth MSE against the per-mask aligned depth")
+    floater_decay: float = Field(
+        0.0, ge=0, lt=1, description="free-space regulariser: each step, Gaussians in front of some training "
+        "view's confident surface by more than floater_margin_m lose this fraction of their opacity (0 = off)")
+    floater_margin_m: float = Field(0.01, gt=0, description="free-space regulariser: how far in front (m)")
+    floater_radius_px: int = Field(1, ge=0, le=16, description="free-space regulariser (0-16 px): a pixel's surface is the "
+                                   "nearest confident depth within this radius (px), all of it confident")
     depth_tv: float = Field(0.0, ge=0)
     scale_reg: float = Field(0.1, ge=0)
     scale_reg_ratio: float = Field(2.5, gt=1)
@@ -351,6 +386,10 @@ class LossConfig(Section):
     normal: float = Field(0.1, ge=0)
     flatten: float = Field(0.0, ge=0)
     mask_bce: float = Field(0.1, ge=0)
+
+    def depth_term_weight(self) -> float:
+        """The weight of the ``depth_mode`` term (``depth_weight``, or the mode's default)."""
+        return DEPTH_MODE_WEIGHTS[self.depth_mode] if self.depth_weight is None else self.depth_weight
 
 
 class LearningRates(Section):
@@ -446,6 +485,11 @@ class AlignmentConfig(Section):
                               "keep the reading (needs relabel_sigmas > 0)")
     sensor_noise_base_m: float = Field(0.002, ge=0, description="sensor depth noise std at 0 m (relabelling)")
     sensor_noise_quadratic: float = Field(0.004, ge=0, description="sensor noise std grows by this * z^2 (m per m^2)")
+    per_mask: bool = Field(True, description="fit every mask (the per-mask aligned depth, target of the metric "
+                           "depth losses); False: the global fit only, no boundary correction")
+    confidence_sigmas: float = Field(
+        3.0, ge=0, description="depth confidence: pixels where a supported sensor reading is within this many "
+        "sensor noise stds of the aligned depth (the weight of the hybrid loss's metric term; 0 = none)")
 
 
 class LiftingConfig(Section):
@@ -723,6 +767,28 @@ def _backend_errors(cfg: NbsConfig) -> list[str]:
     return lines
 
 
+def _depth_errors(cfg: NbsConfig) -> list[str]:
+    """A depth loss whose target the config removes (a fallback by ``camera.depth_reliable`` is no error)."""
+    losses, lines = cfg.train.losses, []
+    if not cfg.camera.depth_reliable:
+        return lines
+    mode = f"train.losses.depth_mode = '{losses.depth_mode}'"
+    if losses.depth_mode in METRIC_DEPTH_MODES:
+        if not cfg.priors.alignment.per_mask:
+            lines.append(f"{mode} trains against the per-mask aligned depth, but priors.alignment.per_mask = false; "
+                         "use depth_mode 'pearson' or set per_mask = true")
+        if not cfg.camera.use_depth:
+            lines.append(f"{mode} needs sensor depth (its target is aligned to it), but camera.use_depth = false; "
+                         "use depth_mode 'pearson' or set use_depth = true")
+        if losses.depth_mode == "hybrid" and cfg.priors.alignment.confidence_sigmas == 0:
+            lines.append(f"{mode} weights its metric term by the depth confidence, but "
+                         "priors.alignment.confidence_sigmas = 0 leaves it no pixel")
+    if losses.floater_decay > 0 and not cfg.camera.use_depth:
+        lines.append("train.losses.floater_decay > 0 needs the sensor-corroborated surface, but "
+                     "camera.use_depth = false; set floater_decay = 0 or use_depth = true")
+    return lines
+
+
 def parse_config(data: dict[str, Any], source: str = "<config>") -> NbsConfig:
     """Validate a config dict; ConfigError lists every problem with its dotted path."""
     try:
@@ -730,7 +796,7 @@ def parse_config(data: dict[str, Any], source: str = "<config>") -> NbsConfig:
     except ValidationError as exc:
         lines = [_format_error(e, NbsConfig) for e in exc.errors()]
         raise ConfigError(f"{source}: invalid config\n  " + "\n  ".join(lines)) from None
-    lines = _backend_errors(cfg)
+    lines = _backend_errors(cfg) + _depth_errors(cfg)
     if lines:
         raise ConfigError(f"{source}: invalid config\n  " + "\n  ".join(lines))
     return cfg

@@ -17,6 +17,11 @@ Steps (NBS_PIPELINE.md, "Depth priors per view"):
    neighbouring reading corroborates the sensor (``keep_sensor``), the sensor reading is kept: the
    aligned depth keeps the sensor's metric accuracy and the mono depth's shape and coverage. The
    report counts both.
+5. Confidence (``confidence_sigmas``): pixels where a supported sensor reading agrees with the final
+   aligned depth within the sensor's noise; holes, flying pixels, remaining disagreements and a
+   specular object's pixels have none. It weights the hybrid depth loss's metric term.
+
+``per_mask = False`` stops after step 2: the aligned depth is the global one.
 
 Fits are Huber M-estimates by IRLS (``robust="huber"``, threshold ``huber_delta_m``; the
 whole-image fits use at least 1.345 robust sigmas of their residuals, as the spread there is the
@@ -42,7 +47,7 @@ from scipy import sparse
 
 from nbs_edge.config import AlignmentConfig
 from nbs_edge.errors import DataError
-from nbs_edge.priors.relabel import keep_sensor_readings, relabel_by_sensor, sensor_noise_bound
+from nbs_edge.priors.relabel import corroborated, keep_sensor_readings, relabel_by_sensor, sensor_noise_bound
 from nbs_edge.priors.views import check_image_shape, check_masks
 
 MonoKind = Literal["relative_inverse", "metric"]
@@ -94,6 +99,7 @@ class AlignmentReport:
     conversion: Literal["metric", "inverse_fitted", "inverse_unscaled"]
     relabelled: int = 0  # pixels moved to a neighbouring mask whose fit explains their sensor reading
     sensor_kept: int = 0  # pixels where a corroborated sensor reading replaced a contradicting aligned depth
+    confident: int = 0  # pixels where a supported sensor reading agrees with the aligned depth (confidence)
     notes: tuple[str, ...] = ()
 
     def to_dict(self) -> dict:
@@ -110,6 +116,7 @@ class AlignmentResult:
     labels: [H, W] int32  owning mask: 0..M-1 automatic masks, M the object mask, -1 background
     scales, shifts: [M] float64  fit applied to each automatic mask
     status: [M] uint8  FitStatus per automatic mask
+    confidence: [H, W] bool  the sensor corroborates ``depth`` there (step 5 of the module docstring)
     """
 
     depth_mono: np.ndarray
@@ -122,6 +129,7 @@ class AlignmentResult:
     background_fit: AffineFit
     object_fit: AffineFit | None
     report: AlignmentReport
+    confidence: np.ndarray | None = None
     extras: dict = field(default_factory=dict)
 
 
@@ -340,8 +348,10 @@ def align_depth(
     fits = fit_affine_groups(x[valid], sensor[valid], gv, G, robust=cfg.robust, delta=cfg.huber_delta_m,
                              iterations=cfg.irls_iterations)
     enough = fits.count >= cfg.min_valid_pixels
-    good = enough & fits.ok & (fits.s > 0)
+    good = enough & fits.ok & (fits.s > 0) & cfg.per_mask
     status = np.where(owned == 0, FitStatus.EMPTY, np.where(good, FitStatus.FITTED, FitStatus.FALLBACK))
+    if not cfg.per_mask:
+        notes.append("per-mask alignment off (priors.alignment.per_mask = false): every mask takes the global fit")
     s = np.where(good, fits.s, global_fit.s)
     t = np.where(good, fits.t, global_fit.t)
 
@@ -351,15 +361,15 @@ def align_depth(
         o, b = M, M + 1
         if owned[o] == 0:
             status[o] = FitStatus.EMPTY
-        elif cfg.specular_object:
+        elif cfg.specular_object and cfg.per_mask:
             s[o], t[o], status[o] = s[b], t[b], FitStatus.SPECULAR
-        elif enough[o] and fits.ok[o] and fits.s[o] <= 0:
+        elif cfg.per_mask and enough[o] and fits.ok[o] and fits.s[o] <= 0:
             s[o], t[o], status[o] = 0.0, float(np.median(sensor[valid & object_mask])), FitStatus.CLAMPED
             notes.append("object fit had s < 0: refitted with s = 0")
         object_fit = AffineFit(float(s[o]), float(t[o]), int(fits.count[o]))
 
     # boundary correction by the sensor (off when relabel_sigmas is 0)
-    correct = cfg.relabel_sigmas > 0
+    correct = cfg.relabel_sigmas > 0 and cfg.per_mask
     bound = sensor_noise_bound(sensor, cfg.relabel_sigmas, cfg.sensor_noise_base_m, cfg.sensor_noise_quadratic)
     frozen = object_mask if (object_mask is not None and cfg.specular_object) else None
     relabelled = kept = 0
@@ -369,6 +379,8 @@ def align_depth(
     depth = np.where(has_x, np.maximum(s[groups] * x + t[groups], 0.0), 0.0)
     if correct and cfg.keep_sensor:
         depth, kept = keep_sensor_readings(depth, sensor, bound, frozen)
+    confidence = corroborated(depth, sensor, sensor_noise_bound(sensor, cfg.confidence_sigmas, cfg.sensor_noise_base_m,
+                                                                cfg.sensor_noise_quadratic), frozen)
 
     st = status[:M]
     report = AlignmentReport(
@@ -386,6 +398,7 @@ def align_depth(
         conversion=conversion,  # type: ignore[arg-type]
         relabelled=relabelled,
         sensor_kept=kept,
+        confident=int(np.count_nonzero(confidence)),
         notes=tuple(notes),
     )
     return AlignmentResult(
@@ -399,4 +412,5 @@ def align_depth(
         background_fit=AffineFit(float(s[M + 1]), float(t[M + 1]), int(fits.count[M + 1])),
         object_fit=object_fit,
         report=report,
+        confidence=confidence,
     )

@@ -74,6 +74,12 @@ class ViewPriors:
         return self.alignment.depth_global
 
     @property
+    def confidence(self) -> np.ndarray:
+        """[H, W] bool: the sensor corroborates the aligned depth there (the hybrid loss's metric weight)."""
+        c = self.alignment.confidence
+        return np.zeros(self.alignment.depth.shape, bool) if c is None else c
+
+    @property
     def report(self) -> AlignmentReport:
         return self.alignment.report
 

@@ -95,3 +95,17 @@ def keep_sensor_readings(
     if frozen is not None:
         keep &= ~frozen
     return np.where(keep, sensor, depth), int(np.count_nonzero(keep))
+
+
+def corroborated(depth: np.ndarray, sensor: np.ndarray, bound: np.ndarray,
+                 frozen: np.ndarray | None = None) -> np.ndarray:
+    """Bool [H, W]: where a supported sensor reading (``supported_readings`` within 2 bound) agrees with the
+    aligned ``depth`` [H, W] within ``bound`` [H, W] (m): the pixels whose metric depth two sources share.
+
+    False on holes of either map, on lone readings (flying pixels, speckle) and on ``frozen`` pixels (a
+    specular object, whose sensor depth is the reflection).
+    """
+    ok = (sensor > 0) & (depth > 0) & (np.abs(depth - sensor) <= bound) & supported_readings(sensor, 2.0 * bound)
+    if frozen is not None:
+        ok &= ~frozen
+    return ok

@@ -154,6 +154,20 @@ def pearson_depth_loss(pred: Tensor, target: Tensor, mask: Tensor | None = None,
     return 1.0 - corr
 
 
+def confidence_depth_loss(pred: Tensor, target: Tensor, confidence: Tensor, mask: Tensor | None = None,
+                          kind: str = "mse") -> Tensor:
+    """Confidence-weighted metric depth loss ``sum(c e) / sum(c)`` over valid target pixels, e = (pred - target)^2
+    (``kind="mse"``) or |pred - target| (``"l1"``); depth maps and confidence [H, W] (c in [0, 1]). 0 (still
+    connected) where no valid pixel has confidence."""
+    if kind not in ("mse", "l1"):
+        raise ValueError(f"confidence_depth_loss: kind must be 'mse' or 'l1', got {kind!r}")
+    valid = depth_valid(target, mask)
+    c = torch.where(valid, confidence.to(pred.dtype), torch.zeros_like(pred))
+    diff = pred - torch.where(valid, target, pred)
+    err = diff * diff if kind == "mse" else diff.abs()
+    return (c * err).sum() / c.sum().clamp_min(1e-12) if bool(c.sum() > 0) else pred.sum() * 0.0
+
+
 def depth_tv_loss(depth: Tensor) -> Tensor:
     """Total variation: mean |horizontal difference| + mean |vertical difference| of a [H, W] map."""
     dx = (depth[:, 1:] - depth[:, :-1]).abs()

@@ -23,7 +23,7 @@ from torch import Tensor
 
 from nbs_edge.config import SplatConfig, TrainConfig
 from nbs_edge.errors import DataError
-from nbs_edge.splat import fused_losses, kernel
+from nbs_edge.splat import floaters, fused_losses, kernel
 from nbs_edge.splat import losses as L
 from nbs_edge.splat.camera_opt import CameraCorrections
 from nbs_edge.splat.checkpoint import read_checkpoint, write_checkpoint
@@ -45,6 +45,7 @@ class StepResult:
     num_gaussians: int
     densify: dict = field(default_factory=dict)
     seconds: float = 0.0
+    floaters: int = 0  # Gaussians whose opacity the free-space regulariser decayed this step
 
 
 def scene_extent_of(views: Sequence[TrainingView], model: Gaussians) -> float:
@@ -163,10 +164,12 @@ class Trainer:
         rgb = out.color[..., :3]
         valid = view.valid_mask
         depth = out.depth_normalized
-        depth_target, depth_mode = None, "none"
-        if w.depth_mode != "none" and w.depth_weight > 0:
-            depth_target = view.pearson_target if w.depth_mode == "pearson" else view.depth
-            depth_mode = w.depth_mode if depth_target is not None else "none"
+        depth_target, depth_mode, depth_weight = None, "none", w.depth_term_weight()
+        # hybrid = the Pearson term (native, below) + the confidence-weighted metric term (torch, after)
+        image_mode = "pearson" if w.depth_mode == "hybrid" else w.depth_mode
+        if image_mode != "none" and depth_weight > 0:
+            depth_target = view.pearson_target if image_mode == "pearson" else view.depth
+            depth_mode = image_mode if depth_target is not None else "none"
         normal_target = view.target_normals() if w.normal > 0 and out.normals is not None else None
         use_mask = w.mask_bce > 0 and view.object_mask is not None and self.model.num_extras
         # one native pass for the image terms (the same values as below); kernel-v1 / reference keep torch's losses
@@ -176,7 +179,7 @@ class Trainer:
                 out.normals if normal_target is not None else None, *(normal_target or (None, None)),
                 out.color[..., 3] if use_mask else None, view.object_mask if use_mask else None)
             image_terms = {"rgb_l1": (w.rgb_l1, f["l1"]), "ssim": (w.ssim, 1.0 - f["ssim"]),
-                           "depth": (w.depth_weight if depth_mode != "none" else 0.0, f["depth"]),
+                           "depth": (depth_weight if depth_mode != "none" else 0.0, f["depth"]),
                            "depth_tv": (w.depth_tv, f["depth_tv"]),
                            "normal": (w.normal if normal_target is not None else 0.0, f["normal"]),
                            "mask_bce": (w.mask_bce if use_mask else 0.0, f["mask_bce"])}
@@ -187,17 +190,21 @@ class Trainer:
             if w.ssim > 0:
                 terms["ssim"] = w.ssim * (1.0 - L.ssim(rgb, view.ssim_target()))
             if depth_mode == "pearson":
-                terms["depth"] = w.depth_weight * L.pearson_depth_loss(depth, depth_target, valid)
+                terms["depth"] = depth_weight * L.pearson_depth_loss(depth, depth_target, valid)
             elif depth_mode == "mse":
-                terms["depth"] = w.depth_weight * L.depth_mse_loss(depth, depth_target, valid)
+                terms["depth"] = depth_weight * L.depth_mse_loss(depth, depth_target, valid)
             elif depth_mode == "l1":
-                terms["depth"] = w.depth_weight * L.depth_l1_loss(depth, depth_target, valid)
+                terms["depth"] = depth_weight * L.depth_l1_loss(depth, depth_target, valid)
             if w.depth_tv > 0:
                 terms["depth_tv"] = w.depth_tv * L.depth_tv_loss(depth)
             if normal_target is not None:
                 terms["normal"] = w.normal * L.normal_loss(out.normals, normal_target[0], normal_target[1])
             if use_mask:
                 terms["mask_bce"] = w.mask_bce * L.mask_bce_loss(out.color[..., 3], view.object_mask, valid)
+        if w.depth_mode == "hybrid" and w.hybrid_metric_weight > 0 and view.depth is not None \
+                and view.depth_confidence is not None:  # an empty confidence map adds nothing (loss 0)
+            terms["depth_metric"] = w.hybrid_metric_weight * L.confidence_depth_loss(
+                depth, view.depth, view.depth_confidence, valid)
         n = self.model.num_gaussians
         if w.scale_reg > 0 and n and step % w.scale_reg_every == 0:
             terms["scale_reg"] = w.scale_reg * L.scale_ratio_loss(self.model.scales, w.scale_reg_ratio)
@@ -245,11 +252,21 @@ class Trainer:
             self.optimizer.step()
             self.optimizer.zero_grad(set_to_none=True)
             self.cameras.step()
+        decayed = self._decay_floaters()
         report = self.strategy.step_post_backward(self.model, self.optimizer, out, step, self.generator)
         self.step_count = step
         values = {k: float(v.detach()) for k, v in terms.items()}
         return StepResult(step=step, loss=float(loss.detach()), terms=values, view=index,
-                          num_gaussians=self.model.num_gaussians, densify=report, seconds=time.perf_counter() - t0)
+                          num_gaussians=self.model.num_gaussians, densify=report, seconds=time.perf_counter() - t0,
+                          floaters=decayed)
+
+    def _decay_floaters(self) -> int:
+        """The free-space regulariser (``floaters``): decay the opacity of Gaussians a view sees through."""
+        w = self.cfg.losses
+        if w.floater_decay <= 0 or not self.model.num_gaussians:
+            return 0
+        free = floaters.free_space_mask(self.model.means, self.views, w.floater_margin_m, w.floater_radius_px)
+        return floaters.decay_opacities(self.model.params["opacities"].data, free, w.floater_decay)
 
     def _check_grads(self, step: int, view: TrainingView) -> None:
         """DataError if a gradient holds NaN/inf (one sum per tensor: any NaN/inf makes it non-finite)."""

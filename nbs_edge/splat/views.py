@@ -38,7 +38,9 @@ class TrainingView:
     the target of MSE/L1 depth losses and of the normal targets; mono_depth: [H, W] first-stage
     (globally aligned) depth, the Pearson target (falls back to ``depth``); normals: [H, W, 3]
     camera-frame target normals (else derived from ``depth``); object_mask: [H, W] {0, 1};
-    valid_mask: [H, W] bool, pixels that count in the losses.
+    valid_mask: [H, W] bool, pixels that count in the losses; depth_confidence: [H, W] in [0, 1], how far
+    the sensor corroborates ``depth`` per pixel (the hybrid loss's metric weight, the free-space
+    regulariser's surface; None: no such evidence).
     """
 
     image: Tensor
@@ -50,6 +52,7 @@ class TrainingView:
     object_mask: Tensor | None = None
     valid_mask: Tensor | None = None
     name: str = "view"
+    depth_confidence: Tensor | None = None
     _raster: RasterCamera | None = field(default=None, init=False, repr=False, compare=False)
     _normals_cache: tuple[Tensor, Tensor] | None = field(default=None, init=False, repr=False, compare=False)
     _ssim_cache: SsimTarget | None = field(default=None, init=False, repr=False, compare=False)
@@ -81,6 +84,11 @@ class TrainingView:
         self.normals = self._map(self.normals, "normals", torch.float32, (H, W, 3), finite=True)
         self.object_mask = self._map(self.object_mask, "object_mask", torch.float32, (H, W), finite=True)
         self.valid_mask = self._map(self.valid_mask, "valid_mask", torch.bool, (H, W), finite=False)
+        self.depth_confidence = self._map(self.depth_confidence, "depth_confidence", torch.float32, (H, W),
+                                          finite=True)
+        if self.depth_confidence is not None and not bool(((self.depth_confidence >= 0)
+                                                           & (self.depth_confidence <= 1)).all()):
+            raise DataError(f"{where}: depth_confidence must lie in [0, 1]")
         for name in ("depth", "mono_depth"):
             d = getattr(self, name)
             if d is not None:
@@ -152,7 +160,7 @@ class TrainingView:
                   "cx": float(c.cx), "cy": float(c.cy), "dist": [float(d) for d in c.dist]}
         out: dict = {"name": self.name, "camera": camera,
                      "T_world_camera": torch.from_numpy(self.T_world_camera.copy()), "image": self.image}
-        for key in ("depth", "mono_depth", "normals", "object_mask", "valid_mask"):
+        for key in ("depth", "mono_depth", "normals", "object_mask", "valid_mask", "depth_confidence"):
             out[key] = getattr(self, key)
         return out
 
@@ -161,7 +169,8 @@ class TrainingView:
         return cls(image=d["image"], camera=PinholeCamera.from_dict(d["camera"]),
                    T_world_camera=d["T_world_camera"].numpy(), depth=d.get("depth"),
                    mono_depth=d.get("mono_depth"), normals=d.get("normals"),
-                   object_mask=d.get("object_mask"), valid_mask=d.get("valid_mask"), name=str(d.get("name", "view")))
+                   object_mask=d.get("object_mask"), valid_mask=d.get("valid_mask"), name=str(d.get("name", "view")),
+                   depth_confidence=d.get("depth_confidence"))
 
 
 # --------------------------------------------------------------------------- synthetic scenes (tests, benchmarks)
