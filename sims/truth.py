@@ -35,6 +35,21 @@ from nbs_edge.sims.world import SimWorld
 TOUCH_SURFACE_SAMPLES = 20_000
 
 
+def sample_surface(objects: list[Any], seed: int, n: int = TOUCH_SURFACE_SAMPLES) -> tuple[np.ndarray, np.ndarray]:
+    """Area-weighted samples of the meshes of ``objects`` (SceneObject): points [n, 3], normals [n, 3]."""
+    import trimesh
+
+    mesh = trimesh.util.concatenate([trimesh.Trimesh(o.vertices, o.faces, process=False) for o in objects])
+    pts, face = trimesh.sample.sample_surface(mesh, n, seed=seed)
+    return np.asarray(pts, np.float64), np.asarray(mesh.face_normals[face], np.float64)
+
+
+def object_surface(scene: Any) -> np.ndarray:
+    """[M, 3] samples of the target objects' surface of ``scene`` (a sims Scene; none: [0, 3])."""
+    targets = [o for o in scene.objects if o.is_target]
+    return sample_surface(targets, scene.seed + 1)[0] if targets else np.zeros((0, 3))
+
+
 class SimTruth:
     """Truth of the live sim world seen by ``camera`` (a SimCamera)."""
 
@@ -82,18 +97,9 @@ class SimTruth:
 
     def touch_truth(self) -> TouchTruth:
         """Area-weighted samples of every surface and of the target object's surface (seeded by the scene)."""
-        import trimesh
-
-        def sample(objs: list[Any], seed: int) -> tuple[np.ndarray, np.ndarray]:
-            mesh = trimesh.util.concatenate([trimesh.Trimesh(o.vertices, o.faces, process=False) for o in objs])
-            pts, face = trimesh.sample.sample_surface(mesh, TOUCH_SURFACE_SAMPLES, seed=seed)
-            return np.asarray(pts, np.float64), np.asarray(mesh.face_normals[face], np.float64)
-
         scene = self.world.scene
-        pts, nrm = sample(scene.objects, scene.seed)
-        targets = [o for o in scene.objects if o.is_target]
-        obj_pts = sample(targets, scene.seed + 1)[0] if targets else np.zeros((0, 3))
-        return TouchTruth(pts, nrm, obj_pts)
+        pts, nrm = sample_surface(scene.objects, scene.seed)
+        return TouchTruth(pts, nrm, object_surface(scene))
 
     def calibration(self) -> dict[str, Any]:
         """True lens, true hand-eye, board pose and gel circle of the sim world."""

@@ -3,7 +3,8 @@
 PSNR uses data range 1 with renders clamped to [0, 1]; SSIM the 11x11 / sigma 1.5 Gaussian window;
 D-ABS is the mean |D_hat - D_gt| over pixels with ground truth, D-ABS-O the same inside the object
 mask. LPIPS runs only with a local TorchScript weights file (never downloaded); otherwise it is
-reported as ``"skipped"``.
+reported as ``"skipped"``. ``surface_error`` compares the model's opaque Gaussian centres with
+samples of the object's true surface (both directions).
 """
 
 from __future__ import annotations
@@ -11,8 +12,10 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Sequence
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -47,6 +50,58 @@ def d_abs(pred_depth: Tensor, gt_depth: Tensor, mask: Tensor | None = None) -> f
 def d_abs_o(pred_depth: Tensor, gt_depth: Tensor, object_mask: Tensor) -> float:
     """D-ABS restricted to the object mask [H, W] (> 0.5 counts as object)."""
     return d_abs(pred_depth, gt_depth, object_mask > 0.5)
+
+
+@dataclass(frozen=True)
+class SurfaceError:
+    """Distances (m) between an object's true surface and a model's opaque Gaussian centres."""
+
+    to_model_m: float  # mean over surface samples of the distance to the nearest opaque centre (holes)
+    to_surface_m: float  # mean over opaque centres in the object's region of the distance to the surface (floaters)
+    symmetric_m: float  # (to_model_m + to_surface_m) / 2, the figure reported as "surface error" (to_model_m
+    # alone when no opaque centre lies in the object's region)
+    gaussians: int  # opaque centres in the object's region
+
+    def to_dict(self) -> dict[str, float | int]:
+        return asdict(self)
+
+
+def _nearest_distances(queries: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """[Q] distance from each query [Q, 3] to its nearest point [P, 3] (kd-tree)."""
+    from scipy.spatial import cKDTree
+
+    return cKDTree(points).query(queries, k=1)[0]
+
+
+def surface_error(means: Tensor | np.ndarray, opacities: Tensor | np.ndarray, surface: np.ndarray,
+                  min_opacity: float = 0.5, region_margin_m: float = 0.02, ground_z: float | None = None,
+                  ground_margin_m: float = 0.005) -> SurfaceError:
+    """Surface error of a model against an object's true surface samples.
+
+    means: [N, 3] Gaussian centres, opacities: [N] activated (world frame, m); surface: [M, 3] samples of the
+    object's surface (``TouchTruth.object_points``). Only centres with opacity > ``min_opacity`` count.
+    ``to_model_m``: mean over the samples of the distance to the nearest such centre. ``to_surface_m``: mean
+    over the centres inside the samples' bounding box grown by ``region_margin_m`` (and, with ``ground_z``, more
+    than ``ground_margin_m`` above the support plane the object stands on, whose Gaussians are right) of the
+    distance to the nearest sample (NaN when there is none). Every figure is NaN without any opaque centre.
+    """
+    m = np.asarray(means.detach().cpu() if isinstance(means, Tensor) else means, dtype=np.float64).reshape(-1, 3)
+    o = np.asarray(opacities.detach().cpu() if isinstance(opacities, Tensor) else opacities,
+                   dtype=np.float64).reshape(-1)
+    pts = np.asarray(surface, dtype=np.float64).reshape(-1, 3)
+    if m.shape[0] != o.shape[0]:
+        raise DataError(f"surface_error: {m.shape[0]} means but {o.shape[0]} opacities")
+    if pts.shape[0] == 0:
+        raise DataError("surface_error: no surface samples")
+    opaque = m[o > min_opacity]
+    to_model = float(_nearest_distances(pts, opaque).mean()) if len(opaque) else math.nan
+    lo, hi = pts.min(0) - region_margin_m, pts.max(0) + region_margin_m
+    near = opaque[np.all((opaque >= lo) & (opaque <= hi), axis=1)]
+    if ground_z is not None:
+        near = near[near[:, 2] > ground_z + ground_margin_m]
+    to_surface = float(_nearest_distances(near, pts).mean()) if len(near) else math.nan
+    sym = to_model if math.isnan(to_surface) else (to_model + to_surface) / 2  # NaN without any opaque centre
+    return SurfaceError(to_model, to_surface, sym, int(len(near)))
 
 
 class Lpips:
