@@ -50,6 +50,7 @@ class Capture:
     truths: list[RenderResult]
     priors: list[ViewPriors]
     true_poses: list[np.ndarray] = field(default_factory=list)  # T_world_camera the images were taken from
+    scene: str = SCENE
 
 
 def camera(quick: bool) -> PinholeCamera:
@@ -87,9 +88,10 @@ def sim_models(sims: str) -> SimConfig:
 
 
 def capture(seed: int, quick: bool = False, renderer: Renderer | None = None, sims: str = "v1",
-            pose_noise: bool = False) -> Capture:
-    """The 6 training views of one trial with their priors (sim sensors and prior simulators of ``sims``)."""
-    scene = build_scene(SCENE, 0)
+            pose_noise: bool = False, scene_name: str = SCENE) -> Capture:
+    """The 6 training views of one trial with their priors (sim sensors and prior simulators of ``sims``)
+    on the sim scene ``scene_name`` (``renderer`` must render that scene)."""
+    scene = build_scene(scene_name, 0)
     renderer = renderer or Renderer(scene)
     cam = camera(quick)
     sim = sim_models(sims)
@@ -115,7 +117,7 @@ def capture(seed: int, quick: bool = False, renderer: Renderer | None = None, si
         views.append(view)
         truths.append(gt)
         poses.append(T)
-    return Capture(views, truths, priors, poses)
+    return Capture(views, truths, priors, poses, scene_name)
 
 
 def depth_errors(cap: Capture) -> list[dict]:
@@ -156,7 +158,7 @@ def init_gaussians(method: str, cap: Capture, n_random: int | None, seed: int) -
 
 
 def scene_center(cap: Capture) -> np.ndarray:
-    return np.asarray(build_scene(SCENE, 0).object_center, dtype=np.float64)
+    return np.asarray(build_scene(cap.scene, 0).object_center, dtype=np.float64)
 
 
 def dense_depth_target(view: PriorView, priors: ViewPriors, seed: int) -> np.ndarray:
