@@ -6,6 +6,7 @@ import asyncio
 import datetime as dt
 import json
 import logging
+import math
 from pathlib import Path
 from typing import Any
 
@@ -48,10 +49,19 @@ def summary_table(out: Path, metrics: dict[str, Any]) -> Table:
     def fmt(v: Any) -> str:
         return f"{v:.4f}" if isinstance(v, float) else str(v)
 
+    def mm(v: Any) -> str:
+        return f"{1e3 * v:.1f} mm" if isinstance(v, (int, float)) and math.isfinite(v) else "n/a"
+
     for key in ("psnr", "initial_psnr", "ssim", "d_abs", "d_abs_o", "views", "steps", "gaussians", "strategy",
                 "overruns", "fallbacks"):
         if key in metrics:
             t.add_row(key, fmt(metrics[key]))
+        if key == "d_abs_o":  # the object's geometry, in the unit people read it in
+            t.add_row("D-ABS-O", mm(metrics.get("d_abs_o")))
+            if "surface_error_m" in metrics:
+                t.add_row("surface error", mm(metrics["surface_error_m"]))
+    if "depth_mode" in metrics:
+        t.add_row("depth_mode", str(metrics["depth_mode"]))
     return t
 
 

@@ -26,6 +26,7 @@ from nbs_edge.priors.views import PriorView
 from nbs_edge.splat.model import Gaussians
 from nbs_edge.splat.views import TrainingView
 from nbs_edge.supervisor.budgets import hard_budget, soft_budget
+from nbs_edge.supervisor.depth_supervision import note_empty_confidence
 from nbs_edge.supervisor.events import Event
 from nbs_edge.supervisor.policies import first_that_works, with_retries
 from nbs_edge.supervisor.pose_check import checked_camera_pose
@@ -114,10 +115,13 @@ class Acquisition:
         assert run.pipeline is not None and run.writer is not None
         with run.stats.timed("priors"), \
                 soft_budget("priors", run.cfg.supervisor.budgets.acquisition_budget_s, run.events):
-            pv, priors = await asyncio.to_thread(process_frame, run.pipeline, frame, index, run.rig.truth, first)
+            pv, priors = await asyncio.to_thread(process_frame, run.pipeline, frame, index, run.rig.truth, first,
+                                                 run.cfg.camera.use_depth)
         run.writer.write_json("/priors/report", priors.summary(), frame.provenance.t_host_ns,
                               schema_name="nbs.PriorsReport")
-        return Acquired(frame, training_view(frame, priors, f"{kind}-{index:03d}"), pv, priors)
+        view = training_view(frame, priors, f"{kind}-{index:03d}")
+        note_empty_confidence(view, run.cfg.train.losses, run.events)
+        return Acquired(frame, view, pv, priors)
 
     async def record(self, got: Acquired, step: int, kind: str) -> None:
         """Record the view and fsync it, off the event loop: durable before it joins training."""

@@ -14,6 +14,7 @@ import torch
 from nbs_edge.splat.metrics import evaluate
 from nbs_edge.supervisor import figures
 from nbs_edge.supervisor.acquisition import Acquisition
+from nbs_edge.supervisor.geometry_report import surface_figures
 from nbs_edge.supervisor.state import RunState
 
 
@@ -59,6 +60,8 @@ def run_metrics(run: RunState, final: dict[str, Any] | None) -> dict[str, Any]:
         "overruns": len(run.events.of_kind("overrun")), "fallbacks": len(run.events.of_kind("fallback")),
         "steps_per_s_during_acquisition": _rate_during_acquisition(run),
         "pose_error_max_m": max((p.get("camera_error_m", 0.0) for p in stats.pose_errors), default=math.nan),
+        "depth_mode": run.cfg.train.losses.depth_mode, "floater_decay": run.cfg.train.losses.floater_decay,
+        **surface_figures(run),
     }
 
 

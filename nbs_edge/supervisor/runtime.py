@@ -25,7 +25,7 @@ from nbs_edge.priors.pipeline import PriorPipeline
 from nbs_edge.recording import SessionWriter
 from nbs_edge.splat.threads import apply_thread_config
 from nbs_edge.storage import atomic_write_text, check_free_space, estimate_session_bytes
-from nbs_edge.supervisor import bootstrap, finish
+from nbs_edge.supervisor import bootstrap, depth_supervision, finish
 from nbs_edge.supervisor.acquisition import Acquisition
 from nbs_edge.supervisor.events import Event, EventLog
 from nbs_edge.supervisor.lifecycle import CleanupStep, Outcome, run_main
@@ -98,6 +98,9 @@ class Supervisor:
         rec = self.cfg.recording
         check_free_space(self.paths.root, estimate_session_bytes(self.cfg).total_bytes,
                          int(rec.free_space_margin_mb * (1 << 20)), refuse=rec.low_space == "refuse")
+        self.cfg, fallback = depth_supervision.resolve(self.cfg)  # camera.depth_reliable = false: Pearson
+        if fallback is not None:
+            self.events.emit(fallback)
         if self.rig is None:  # config errors and absent devices fail here, before anything moves
             self.rig = registry.build_rig(self.cfg)
         run = self.state = RunState(self.cfg, self.paths, self.rig, self.events, self.config_source)

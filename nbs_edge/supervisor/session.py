@@ -13,8 +13,9 @@ Layout::
 
 Every added view is recorded with the data the trainer used, so a killed run can rebuild views
 added after its last checkpoint: the frame (``/camera/<id>/...``), the per-mask aligned depth and
-the globally aligned depth (``/priors/<id>/depth``, ``/priors/<id>/depth_global``, 32FC1), the
-object mask (``/priors/<id>/object_mask``, mono8) and a ``/views`` record joining them by sequence
+the globally aligned depth and its confidence (``/priors/<id>/depth``, ``/priors/<id>/depth_global``,
+``/priors/<id>/depth_confidence``, 32FC1), the object mask (``/priors/<id>/object_mask``, mono8) and a
+``/views`` record joining them by sequence
 (with the view's kind and the training step it joined at). No secret is ever written here: resume
 takes the arm's credentials from the environment or from the original config file.
 """
@@ -139,6 +140,9 @@ def record_view(writer: SessionWriter, frame: RgbdFrame, view: TrainingView, cam
     if view.object_mask is not None:
         writer.write_image(priors_topic(camera_id, "object_mask"), (view.object_mask.numpy() > 0.5).astype(np.uint8),
                            t, camera_id, seq)
+    if view.depth_confidence is not None:
+        writer.write_image(priors_topic(camera_id, "depth_confidence"),
+                           view.depth_confidence.numpy().astype(np.float32), t, camera_id, seq)
     writer.write_json(VIEWS_TOPIC, {"seq": seq, "name": view.name, "step": step, "kind": kind,
                                     "T_world_camera": view.T_world_camera.tolist()}, t, schema_name="nbs.View")
     writer.flush()  # durable before the view joins training: a crash cannot lose a view the model has seen
@@ -166,7 +170,7 @@ def recorded_views(path: Path, camera_id: str) -> list[RecordedView]:
         if not records:
             return []
         images: dict[str, dict[int, np.ndarray]] = {}
-        for name in ("depth", "depth_global", "object_mask"):
+        for name in ("depth", "depth_global", "object_mask", "depth_confidence"):
             topic = priors_topic(camera_id, name)
             images[name] = {m.sequence: codec.decode_raw(m.data, topic)[0].copy() for m in reader.messages([topic])}
         frames = {f.provenance.seq: f for f in reader.rgbd_frames(camera_id) if f.provenance.seq in records}
@@ -178,6 +182,7 @@ def recorded_views(path: Path, camera_id: str) -> list[RecordedView]:
             view = TrainingView(f.color.astype(np.float32) / 255.0, f.intrinsics,
                                 np.asarray(rec["T_world_camera"], dtype=np.float64),
                                 depth=images["depth"].get(seq), mono_depth=images["depth_global"].get(seq),
-                                object_mask=None if mask is None else mask.astype(np.float32), name=rec["name"])
+                                object_mask=None if mask is None else mask.astype(np.float32), name=rec["name"],
+                                depth_confidence=images["depth_confidence"].get(seq))
             out.append(RecordedView(view, str(rec.get("kind", "nbv")), int(rec.get("step", 0))))
     return out

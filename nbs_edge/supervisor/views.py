@@ -22,25 +22,29 @@ def raster_camera(camera: Any, T_world_camera: np.ndarray) -> RasterCamera:
                         torch.as_tensor(camera.K, dtype=torch.float32), camera.width, camera.height)
 
 
-def prior_view(frame: RgbdFrame, index: int) -> PriorView:
-    """The priors' input for a frame at its (checked) pose; its provenance lets a twin find the truth."""
+def prior_view(frame: RgbdFrame, index: int, use_depth: bool = True) -> PriorView:
+    """The priors' input for a frame at its (checked) pose; its provenance lets a twin find the truth.
+    ``use_depth=False`` (``camera.use_depth``): the frame's depth is left out (no reading anywhere)."""
     T = frame.T_base_camera if frame.T_base_camera is not None else np.eye(4)
     p = frame.provenance
-    return PriorView(frame.color, frame.depth, frame.intrinsics, T, index, seq=p.seq, t_device_ns=p.t_device_ns)
+    depth = frame.depth if use_depth else np.zeros(frame.depth.shape, np.float32)
+    return PriorView(frame.color, depth, frame.intrinsics, T, index, seq=p.seq, t_device_ns=p.t_device_ns)
 
 
 def training_view(frame: RgbdFrame, priors: ViewPriors, name: str) -> TrainingView:
-    """TrainingView from a frame and its priors (per-mask aligned depth, Pearson target, object mask)."""
+    """TrainingView from a frame and its priors (per-mask aligned depth and its confidence, Pearson target,
+    object mask)."""
     obj = priors.object_mask.astype(np.float32) if priors.object_mask is not None else None
     return TrainingView(frame.color.astype(np.float32) / 255.0, frame.intrinsics, frame.T_base_camera,
-                        depth=priors.depth, mono_depth=priors.depth_global, object_mask=obj, name=name)
+                        depth=priors.depth, mono_depth=priors.depth_global, object_mask=obj, name=name,
+                        depth_confidence=priors.confidence.astype(np.float32))
 
 
 def process_frame(pipeline: PriorPipeline, frame: RgbdFrame, index: int, truth: GroundTruth,
-                  first: bool) -> tuple[PriorView, ViewPriors]:
+                  first: bool, use_depth: bool = True) -> tuple[PriorView, ViewPriors]:
     """Run every prior on one frame; the first view starts the object track from a point prompt
     (a twin's click on the object; on a real rig the image centre)."""
-    pv = prior_view(frame, index)
+    pv = prior_view(frame, index, use_depth)
     prompt = None
     if first:
         prompt = truth.object_prompt(frame) if truth.available else (frame.intrinsics.cx, frame.intrinsics.cy)

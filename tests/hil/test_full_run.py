@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from nbs_edge.planning.kinematics import Gen3Kinematics
 from nbs_edge.recording import SessionReader
@@ -29,8 +30,12 @@ def test_run_completes_with_report(finished_run):
     cfg, out, sup, outcome = finished_run
     assert outcome.exit_code == 0, outcome.reason
     metrics = json.loads((out / "metrics.json").read_text())
-    for key in ("psnr", "ssim", "d_abs", "views", "steps", "initial_psnr"):
+    for key in ("psnr", "ssim", "d_abs", "d_abs_o", "views", "steps", "initial_psnr", "surface_error_m",
+                "surface_to_model_m", "model_to_surface_m", "depth_mode"):
         assert key in metrics
+    assert metrics["depth_mode"] == cfg.train.losses.depth_mode
+    # the geometry of a tiny run is poor, but measured: centimetres, not NaN or metres
+    assert 0 < metrics["surface_to_model_m"] < 0.2 and np.isfinite(metrics["d_abs_o"])
     assert metrics["views"] == cfg.supervisor.initial_views + cfg.supervisor.views_to_add
     assert metrics["steps"] == cfg.train.steps
     assert np.isfinite(metrics["psnr"]) and np.isfinite(metrics["initial_psnr"])
@@ -91,6 +96,18 @@ def test_recording_is_complete_and_valid(finished_run):
     for sel in selections:
         assert len(sel["scores"]) == len(sel["candidates"]) >= 1
         assert sel["n_scored"] >= 1 and sel["best"] is not None
+
+
+def test_recorded_views_carry_their_depth_confidence(finished_run):
+    cfg, out, sup, _ = finished_run
+    from nbs_edge.supervisor.session import recorded_views
+
+    rec = {r.view.name: r.view for r in recorded_views(out / "session.mcap", cfg.camera.id)}
+    trained = {v.name: v for v in sup.trainer.views}
+    assert set(rec) == set(trained)
+    for name, v in trained.items():
+        assert v.depth_confidence is not None and float(v.depth_confidence.mean()) > 0.2, name
+        assert torch.equal(rec[name].depth_confidence, v.depth_confidence), name
 
 
 def test_budgets_are_recorded_as_events(tmp_path):
