@@ -5,6 +5,8 @@
     python -m bench.depthloss --split test [--jobs 2] [--resume]   (the chosen default against pearson+none)
     python -m bench.depthloss --report bench/results/depthloss.json  (re-render the markdown, marking a stale file)
 
+Sizes: the full sizes (700 steps, 34 held-out views) for both splits; ``--quick`` is a smoke run only.
+
 Protocol (issue 15): candidates are compared and the default chosen on development seeds (100+); the test seeds
 (0-7) run once, for the chosen default and the Pearson-only default, and are never chosen on. Per scene
 (``bunny``, ``table``, ``mirror-like``) and seed: the 6-view few-shot capture of bench.fewshot (sims v2: stereo
@@ -16,8 +18,10 @@ true surface samples against the Gaussian centres of opacity > 0.5, both directi
 
 Choice (stated before the dev sweep ran): over the non-specular scenes (bunny, table; a specular scene is
 the documented case for switching to Pearson), the candidate with the lowest mean D-ABS-O among those whose
-mean PSNR is within 0.3 dB of the best candidate's. Writes bench/results/depthloss.{json,md,png} (``--quick``:
-depthloss_quick.*) with the commit, config and command of each split.
+mean PSNR is within 0.3 dB of the best candidate's. ``--split dev`` writes bench/results/depthloss_dev.{json,md,png}
+(rows, choice, default); ``--split test`` reads that file's default and writes bench/results/depthloss.{json,md,png}
+(the dev rows and choice, then the test rows and the must-reach verdicts). ``--quick``: depthloss_quick*. Each
+split carries its commit, config and command.
 """
 
 from __future__ import annotations
@@ -303,16 +307,18 @@ def main(argv: list[str] | None = None) -> None:
         write_markdown(doc, Path(args.report).with_suffix(".md"))
         return
     name = "depthloss_quick" if args.quick else "depthloss"
-    out_json = RESULTS_DIR / f"{name}.json"
+    dev_json = RESULTS_DIR / f"{name}_dev.json"
+    out_json = dev_json if args.split == "dev" else RESULTS_DIR / f"{name}.json"
     try:
         seeds = args.seeds or DEFAULT_SEEDS[args.split][:1 if args.quick else None]
         check_seeds(args.split, seeds)
-        doc: dict = json.loads(out_json.read_text()) if out_json.is_file() else {}
+        doc: dict = {}
         if args.split == "test":
+            doc = json.loads(dev_json.read_text()) if dev_json.is_file() else {}
             if "choice" not in doc:
-                raise ConfigError(f"depthloss: --split test runs the default chosen on the dev seeds; {out_json} has "
+                raise ConfigError(f"depthloss: --split test runs the default chosen on the dev seeds; {dev_json} has "
                                   "none yet (run --split dev first)")
-            candidates = args.candidates or [doc["default"], BASELINE]
+            candidates = args.candidates or list(dict.fromkeys([doc["default"], BASELINE]))
         else:
             candidates = args.candidates or CANDIDATES
         executor = make_executor(args.ray, args.jobs)
@@ -344,15 +350,15 @@ def main(argv: list[str] | None = None) -> None:
         records = run_sweep(tasks, Path("runs/sweeps") / f"{name}_{args.split}", executor, args.resume, show)
     runs = [r["result"] for r in records]
     section = _section(args, seeds, steps, n_held, (time.perf_counter() - t0) / 60, prov, load0, candidates, runs)
-    doc["rows"] = [r for r in doc.get("rows", []) if r["split"] != args.split] + summarise(runs, args.split)
+    # dev: a fresh depthloss_dev file with the choice; test: depthloss.json, the dev file's rows and choice
+    # followed by the test rows, so one table holds both splits
+    doc["rows"] = [r for r in doc.get("rows", []) if r["split"] == "dev" and args.split == "test"] + summarise(
+        runs, args.split)
     doc[args.split] = section
     doc.setdefault("runs", {})[args.split] = runs
     if args.split == "dev":
         doc["choice"] = choose_default(runs)
         doc["default"] = doc["choice"]["default"]
-        doc.pop("test", None)  # a new choice makes an earlier test section meaningless
-        doc["rows"] = [r for r in doc["rows"] if r["split"] == "dev"]
-        doc["runs"].pop("test", None)
     else:
         section["must_reach"] = must_reach(runs, doc["default"])
     doc["seeds"] = sorted({s for sec in ("dev", "test") if doc.get(sec) for s in doc[sec]["seeds"]})
