@@ -205,7 +205,9 @@ def write_markdown(doc: dict, path: Path) -> None:
         lines += [f"## {name} seeds {sec['seeds']}", "",
                   f"{sec['steps']} steps, {sec['heldout']} held-out views, {sec['image']} px, sims {sec['sims']}, "
                   f"pose noise on; commit {str(sec.get('commit'))[:10]}{' (dirty)' if sec.get('dirty') else ''}; "
-                  f"{sec['minutes']:.1f} min ({sec.get('machine', '')}). Mean and 95 % t-interval over seeds; "
+                  f"{sec['minutes']:.1f} min ({sec.get('machine', '')}); {sec.get('tasks', '?')} tasks of "
+                  f"{sec.get('task_minutes', math.nan):.1f} min in all, {sec.get('resumed', 0)} of them resumed from "
+                  "earlier records of the same task. Mean and 95 % t-interval over seeds; "
                   "D-ABS, D-ABS-O and the surface error in mm.", "",
                   "| scene | loss | regulariser | PSNR | SSIM | D-ABS | D-ABS-O | D-ABS-O CI | surface error | surf. CI |",
                   "|---|---|---|---|---|---|---|---|---|---|"]
@@ -277,10 +279,12 @@ def write_plot(doc: dict, path: Path) -> None:
 
 
 def _section(args, seeds: list[int], steps: int, n_held: int, minutes: float, prov: dict, load0: float,
-             candidates: list[str], runs: list[dict]) -> dict:
+             candidates: list[str], records: list[dict], resumed: int) -> dict:
     cam = camera(args.quick)
+    runs = [r["result"] for r in records]
     return {"seeds": seeds, "steps": steps, "heldout": n_held, "image": f"{cam.width}x{cam.height}", "sims": args.sims,
-            "minutes": minutes, "machine": f"{os.cpu_count()} cores shared, 1-min load {load0:.1f} at the start and "
+            "minutes": minutes, "task_minutes": sum(r["seconds"] for r in records) / 60, "tasks": len(records),
+            "resumed": resumed, "machine": f"{os.cpu_count()} cores shared, 1-min load {load0:.1f} at the start and "
             f"{os.getloadavg()[0]:.1f} at the end", "paired": paired_section(runs, candidates), **prov}
 
 
@@ -337,6 +341,7 @@ def main(argv: list[str] | None = None) -> None:
                        "train": {c: train_config(c, steps).model_dump(mode="json") for c in candidates}})
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
+    resumed_keys: list[str] = []
     with Progress(console=console, transient=False) as bar:
         task_bar = bar.add_task(f"depth supervision ({args.split})", total=len(tasks))
 
@@ -346,10 +351,13 @@ def main(argv: list[str] | None = None) -> None:
                               f"{1e3 * r['d_abs_o']:.1f} mm  surface {1e3 * r['surface_error_m']:.1f} mm  "
                               f"{rec['seconds']:.0f} s{' (resumed)' if resumed else ''}")
             bar.advance(task_bar)
+            if resumed:
+                resumed_keys.append(rec["key"])
 
         records = run_sweep(tasks, Path("runs/sweeps") / f"{name}_{args.split}", executor, args.resume, show)
     runs = [r["result"] for r in records]
-    section = _section(args, seeds, steps, n_held, (time.perf_counter() - t0) / 60, prov, load0, candidates, runs)
+    section = _section(args, seeds, steps, n_held, (time.perf_counter() - t0) / 60, prov, load0, candidates, records,
+                       len(resumed_keys))
     # dev: a fresh depthloss_dev file with the choice; test: depthloss.json, the dev file's rows and choice
     # followed by the test rows, so one table holds both splits
     doc["rows"] = [r for r in doc.get("rows", []) if r["split"] == "dev" and args.split == "test"] + summarise(

@@ -350,7 +350,10 @@ METRIC_DEPTH_MODES = ("mse", "l1", "hybrid")  # need the per-mask aligned depth,
 
 
 class LossConfig(Section):
-    """Training losses. Depth supervision (``depth_mode``; chosen by ``python -m bench.depthloss``):
+    """Training losses. Depth supervision (``depth_mode``, ``floater_decay``): the default, ``l1`` with the
+    free-space regulariser (``floater_decay = 0.01``), is what ``python -m bench.depthloss`` chose on the dev
+    seeds (bench/results/depthloss_dev.md: the lowest object depth error D-ABS-O on bunny and table among the
+    candidates within 0.3 dB PSNR of the best). The modes:
 
     - ``pearson``: 1 - corr(rendered, globally aligned depth); scale-free (the paper's online choice), so
       it shapes the depth but does not hold it to metric values.
@@ -367,14 +370,14 @@ class LossConfig(Section):
 
     rgb_l1: float = Field(0.8, ge=0)
     ssim: float = Field(0.2, ge=0)
-    depth_mode: Literal["none", "mse", "l1", "pearson", "hybrid"] = "pearson"
+    depth_mode: Literal["none", "mse", "l1", "pearson", "hybrid"] = "l1"
     depth_weight: float | None = Field(
         None, ge=0, description="weight of the depth term (hybrid: of its Pearson term); None = the mode's "
         "default: pearson 0.1, mse 10, l1 1, hybrid 0.1")
     hybrid_metric_weight: float = Field(10.0, ge=0, description="hybrid: weight of the confidence-weighted "
                                         "depth MSE against the per-mask aligned depth")
     floater_decay: float = Field(
-        0.0, ge=0, lt=1, description="free-space regulariser: each step, Gaussians in front of some training "
+        0.01, ge=0, lt=1, description="free-space regulariser: each step, Gaussians in front of some training "
         "view's confident surface by more than floater_margin_m lose this fraction of their opacity (0 = off)")
     floater_margin_m: float = Field(0.01, gt=0, description="free-space regulariser: how far in front (m)")
     floater_radius_px: int = Field(1, ge=0, le=16, description="free-space regulariser (0-16 px): a pixel's surface is the "
