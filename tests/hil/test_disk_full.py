@@ -18,7 +18,8 @@ def test_disk_full_stops_arm_and_keeps_recording_readable(tmp_path, monkeypatch)
 
     def filling_disk(self, *args, **kwargs):
         calls["images"] += 1
-        if calls["images"] > 3 * 3:  # the initial views' priors fit; the disk is full after that
+        # the initial views' priors (depth, depth_global, object_mask, depth_confidence) fit; then the disk is full
+        if calls["images"] > cfg.supervisor.initial_views * 4:
             raise OSError(errno.ENOSPC, "No space left on device")
         return real_write_image(self, *args, **kwargs)
 
