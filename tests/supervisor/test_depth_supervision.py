@@ -39,7 +39,8 @@ def test_unreliable_depth_falls_back_to_pearson_with_an_event():
 
 
 def test_nothing_to_fall_back_from():
-    for cfg in (_cfg(depth_mode="pearson"), parse_config({"train": {"losses": {"depth_mode": "mse"}}})):
+    for cfg in (_cfg(depth_mode="pearson", floater_decay=0.0),
+                parse_config({"train": {"losses": {"depth_mode": "mse", "floater_decay": 0.0}}})):
         out, event = resolve(cfg)
         assert out is cfg and event is None
 
@@ -51,9 +52,9 @@ def _view(conf):
 
 
 def test_an_empty_confidence_map_is_an_event_when_the_losses_use_it():
-    hybrid = parse_config({"train": {"losses": {"depth_mode": "hybrid"}}}).train.losses
+    hybrid = parse_config({"train": {"losses": {"depth_mode": "hybrid", "floater_decay": 0.0}}}).train.losses
     floater = parse_config({"train": {"losses": {"depth_mode": "pearson", "floater_decay": 0.01}}}).train.losses
-    pearson = parse_config({"train": {"losses": {"depth_mode": "pearson"}}}).train.losses
+    pearson = parse_config({"train": {"losses": {"depth_mode": "pearson", "floater_decay": 0.0}}}).train.losses
     empty, some = np.zeros((6, 8), np.float32), np.zeros((6, 8), np.float32)
     some[2, 3] = 1.0
     for losses, conf, want in ((hybrid, empty, True), (hybrid, None, True), (floater, empty, True),
@@ -81,7 +82,7 @@ def test_a_depth_mode_without_its_target_is_a_config_error_naming_both(extra, na
         with pytest.raises(ConfigError):
             parse_config({"train": {"losses": {"depth_mode": "mse"}}, **extra})
     # Pearson needs neither; an unreliable sensor falls back by itself instead of failing
-    parse_config({"train": {"losses": {"depth_mode": "pearson"}}, **extra})
+    parse_config({"train": {"losses": {"depth_mode": "pearson", "floater_decay": 0.0}}, **extra})
     unreliable = {**extra, "camera": {**extra.get("camera", {}), "depth_reliable": False}}
     parse_config({"train": {"losses": {"depth_mode": "hybrid"}}, **unreliable})
 
