@@ -38,7 +38,9 @@ class TrainingView:
     the target of MSE/L1 depth losses and of the normal targets; mono_depth: [H, W] first-stage
     (globally aligned) depth, the Pearson target (falls back to ``depth``); normals: [H, W, 3]
     camera-frame target normals (else derived from ``depth``); object_mask: [H, W] {0, 1};
-    valid_mask: [H, W] bool, pixels that count in the losses.
+    valid_mask: [H, W] bool, pixels that count in the losses; depth_confidence: [H, W] in [0, 1], how far
+    the sensor corroborates ``depth`` per pixel (the hybrid loss's metric weight, the free-space
+    regulariser's surface; None: no such evidence).
 
     A touch view is depth-only (``image=None``, ``depth_only``): the touch camera's intrinsics, its
     z-depth of the contact patch as ``depth`` (required), the patch as ``valid_mask`` and
@@ -56,6 +58,7 @@ class TrainingView:
     valid_mask: Tensor | None = None
     name: str = "view"
     depth_weight: Tensor | None = None
+    depth_confidence: Tensor | None = None
     _raster: RasterCamera | None = field(default=None, init=False, repr=False, compare=False)
     _normals_cache: tuple[Tensor, Tensor] | None = field(default=None, init=False, repr=False, compare=False)
     _ssim_cache: SsimTarget | None = field(default=None, init=False, repr=False, compare=False)
@@ -95,6 +98,11 @@ class TrainingView:
         self.depth_weight = self._map(self.depth_weight, "depth_weight", torch.float32, (H, W), finite=True)
         if self.depth_weight is not None and bool((self.depth_weight < 0).any()):
             raise DataError(f"{where}: depth_weight has negative values")
+        self.depth_confidence = self._map(self.depth_confidence, "depth_confidence", torch.float32, (H, W),
+                                          finite=True)
+        if self.depth_confidence is not None and not bool(((self.depth_confidence >= 0)
+                                                           & (self.depth_confidence <= 1)).all()):
+            raise DataError(f"{where}: depth_confidence must lie in [0, 1]")
         for name in ("depth", "mono_depth"):
             d = getattr(self, name)
             if d is not None:
@@ -178,7 +186,7 @@ class TrainingView:
                   "cx": float(c.cx), "cy": float(c.cy), "dist": [float(d) for d in c.dist]}
         out: dict = {"name": self.name, "camera": camera,
                      "T_world_camera": torch.from_numpy(self.T_world_camera.copy()), "image": self.image}
-        for key in ("depth", "mono_depth", "normals", "object_mask", "valid_mask", "depth_weight"):
+        for key in ("depth", "mono_depth", "normals", "object_mask", "valid_mask", "depth_weight", "depth_confidence"):
             out[key] = getattr(self, key)
         return out
 
@@ -188,7 +196,7 @@ class TrainingView:
                    T_world_camera=d["T_world_camera"].numpy(), depth=d.get("depth"),
                    mono_depth=d.get("mono_depth"), normals=d.get("normals"),
                    object_mask=d.get("object_mask"), valid_mask=d.get("valid_mask"), name=str(d.get("name", "view")),
-                   depth_weight=d.get("depth_weight"))
+                   depth_weight=d.get("depth_weight"), depth_confidence=d.get("depth_confidence"))
 
 
 # --------------------------------------------------------------------------- synthetic scenes (tests, benchmarks)
