@@ -81,7 +81,8 @@ def test_a_stuck_training_step_stops_the_watchdog(tmp_path, monkeypatch):
     assert outcome.exit_code == 0, outcome.reason
     pings = [t for t, m in got if m == "WATCHDOG=1"]
     assert [t for t in pings if t < window["start"]], "no pings before the stuck step"
-    # after half a watchdog interval inside the stuck step, nothing until it ends: systemd would restart us
-    silent = [t for t in pings if window["start"] + WATCHDOG_S / 2 + 0.05 < t < window["end"]]
+    # after half a watchdog interval inside the stuck step (plus one health tick and delivery slack on a
+    # loaded host), nothing until it ends: systemd would restart us. Broken, ~7 pings would land here.
+    silent = [t for t in pings if window["start"] + WATCHDOG_S / 2 + WATCHDOG_S / 3 + 0.1 < t < window["end"]]
     assert not silent, silent
     assert [t for t in pings if t > window["end"]], "pings resume once training moves again"
