@@ -116,28 +116,34 @@ int nbs_blocks_reserve(BlockScratch *bs, int K) {
     int32_t *ent = (int32_t *)realloc(bs->ent, sizeof(int32_t) * ((size_t)cap * NBLOCKS + 1));
     if (ent == NULL) return 1;
     bs->ent = ent;
+    uint16_t *mask = (uint16_t *)realloc(bs->mask, sizeof(uint16_t) * (size_t)cap);
+    if (mask == NULL) return 1;
+    bs->mask = mask;
     bs->cap = cap;
     return 0;
 }
 
 void nbs_blocks_free(BlockScratch *bs) {
     free(bs->ent);
+    free(bs->mask);
     free(bs->buf);
 }
 #endif
 
 /* Build tile t's per-block lists (block b: ent[b * cap .. b * cap + cnt[b]), depth order); returns the tile's
- * Gaussian count, or -1 (out of memory). Branch-free: every Gaussian is offered to all 16 blocks and kept where
- * its Reach box (in whole blocks) covers the block, so no mispredicted branch per Gaussian. */
+ * Gaussian count, or -1 (out of memory). Two branch-free passes: each Gaussian's Reach box (in whole blocks)
+ * becomes a 16-bit mask of the blocks it covers, then each block's list is compacted from the masks with one
+ * running count (no per-Gaussian branch, no store-to-load chain through 16 counters). */
 static int blocks_setup(const Scene *s, const Reach *reach, int t, BlockScratch *bs) {
+    /* rows of 4 blocks selected by a 4-bit row mask, as a 16-bit block mask */
+    static const uint16_t spread_rows[16] = {
+        0x0000, 0x000F, 0x00F0, 0x00FF, 0x0F00, 0x0F0F, 0x0FF0, 0x0FFF,
+        0xF000, 0xF00F, 0xF0F0, 0xF0FF, 0xFF00, 0xFF0F, 0xFFF0, 0xFFFF};
     const int start = s->tile_offsets[t], K = s->tile_offsets[t + 1] - start;
     const float x0 = (float)((t % s->tiles_x) * TILE), y0 = (float)((t / s->tiles_x) * TILE);
     (void)reach;
     if (nbs_blocks_reserve(bs, K)) return -1;
-    int32_t cnt[NBLOCKS];
-    memset(cnt, 0, sizeof(cnt));
-    int32_t *ent = bs->ent;
-    const int cap = bs->cap;
+    uint16_t *mask = bs->mask;
     for (int k = 0; k < K; ++k) {
         const float *P = bs->packed + (size_t)(start + k) * PAR;
         const int kind = (int)P[REACH_AT + 4];
@@ -149,18 +155,21 @@ static int blocks_setup(const Scene *s, const Reach *reach, int t, BlockScratch 
         c1 = kind == 2 ? TILE - 1.0f : (c1 > TILE - 1.0f ? TILE - 1.0f : c1);
         r1 = kind == 2 ? TILE - 1.0f : (r1 > TILE - 1.0f ? TILE - 1.0f : r1);
         const int live = kind != 0 && c0 <= c1 && r0 <= r1;
-        const int bx0 = (int)c0 / BSIDE, bx1 = live ? (int)c1 / BSIDE : -1;
-        const int by0 = (int)r0 / BSIDE, by1 = live ? (int)r1 / BSIDE : -1;
-        for (int b = 0; b < NBLOCKS; ++b) {
-            const int bx = b % (TILE / BSIDE), by = b / (TILE / BSIDE);
-            const int in = (bx >= bx0) & (bx <= bx1) & (by >= by0) & (by <= by1);
-            ent[b * cap + cnt[b]] = k;
-            cnt[b] += in;
-        }
+        const int bx0 = live ? (int)c0 / BSIDE : 0, bx1 = live ? (int)c1 / BSIDE : 0;
+        const int by0 = live ? (int)r0 / BSIDE : 0, by1 = live ? (int)r1 / BSIDE : 0;
+        const unsigned cols = ((2u << bx1) - (1u << bx0)) * 0x1111u, rows = (2u << by1) - (1u << by0);
+        mask[k] = live ? (uint16_t)(cols & spread_rows[rows]) : 0;
     }
+    const int cap = bs->cap;
     for (int b = 0; b < NBLOCKS; ++b) {
+        int32_t *restrict ent = bs->ent + (size_t)b * cap;
+        int32_t n = 0;
+        for (int k = 0; k < K; ++k) {
+            ent[n] = k;
+            n += (mask[k] >> b) & 1;
+        }
         bs->off[b] = b * cap;
-        bs->cnt[b] = cnt[b];
+        bs->cnt[b] = n;
     }
     return K;
 }

@@ -204,6 +204,7 @@ typedef struct {
     const float *packed; /* [M][20] packed record per intersection (nbs_blocks_pack, shared by the threads) */
     int32_t *ent;   /* [cap * 16 + 1] per-block lists: block b owns ent[off[b] .. off[b] + cnt[b]) */
     int32_t off[16], cnt[16];
+    uint16_t *mask; /* [cap] blocks_setup's per-Gaussian block masks */
     void *buf;      /* backward: per-lane gradient sums of a chunk of Gaussians */
 } BlockScratch;
 
