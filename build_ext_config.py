@@ -20,7 +20,7 @@ from setuptools import Extension
 KERNEL_NAME = "nbs_edge.splat._raster_kernel"
 KERNEL_SOURCES = [f"nbs_edge/splat/csrc/{name}.c" for name in (
     "raster", "composite_blocks_base", "composite_blocks_avx2", "composite_blocks_v4", "gram", "project", "sh", "binning",
-    "losses", "raster_v1")]
+    "losses", "raster_v1", "validate")]
 KERNEL_HEADERS = [f"nbs_edge/splat/csrc/{name}" for name in ("nbs_common.h", "tile.h", "composite_blocks.c")]
 # -fno-wrapv undoes the -fwrapv of CPython's CFLAGS: with it GCC vectorises the pixel loops ~3.5x worse
 BASE_FLAGS = ["-O3", "-std=c11", "-fno-wrapv", "-fopenmp-simd", "-fno-math-errno", "-fno-trapping-math",

@@ -36,7 +36,7 @@ ROW_FIXED = 6  # == KernelConstants.row_fixed (checked at load): mean2d (2), con
 GRAM_ROW = 21 + 28 + 1  # == KernelConstants.gram_row (checked at load): triangles of a 6x6 and a 7x7, sum w^2
 
 LIB_STEM = "_raster_kernel"
-ABI_VERSION = 5  # nbs_raster_abi_version of the raster.c this module is written for
+ABI_VERSION = 6  # nbs_raster_abi_version of the raster.c this module is written for
 _lib: ctypes.CDLL | None = None
 _error: str | None = None
 _loaded = False
@@ -66,6 +66,7 @@ SIGNATURES: dict[str, tuple[list, type | None]] = {
     "nbs_raster_block_pairs": ([_i, _i, _i, _i, _i, _p, _p, _p, _p, _p, _i], ctypes.c_int64),
     "nbs_raster_fma_ceiling": ([_i, _i], ctypes.c_int64),
     "nbs_hessian_diag": ([_i, _p, _p, _p, _p, *_VIEW, _p, _i, _p, _p, _i], None),
+    "nbs_check_gaussians": ([_i, _p, _p, _p, _p, _p, _i, _p, _i], _i),
     "nbs_raster_openmp_threads": ([], _i),
     "nbs_raster_simd_level": ([], _i),
 }
@@ -217,6 +218,24 @@ def kernel_threads() -> int:
 
 def _ptr(t: Tensor) -> int:
     return t.data_ptr()
+
+
+def inputs_certainly_valid(means: Tensor, quats: Tensor, scales: Tensor, opacities: Tensor, colors: Tensor,
+                           background: Tensor | None) -> bool:
+    """One native pass (csrc/validate.c) over float32 CPU contiguous inputs: True when every value is finite,
+    scales > 0, opacities in [0, 1] and no quaternion is (near) zero. False on any doubt, or when the kernel or
+    the layout does not fit: the caller then runs the torch checks (``rasterize.validate_inputs``)."""
+    tensors = [t.detach() for t in (means, quats, scales, opacities, colors)]
+    if background is not None:
+        tensors.append(background.detach())
+    if any(t.dtype != torch.float32 or t.device.type != "cpu" or not t.is_contiguous() for t in tensors):
+        return False
+    lib = _lib if _lib is not None else _load()
+    if lib is None:
+        return False
+    bg = tensors[5].data_ptr() if background is not None else None
+    return lib.nbs_check_gaussians(means.shape[0], *(_ptr(t) for t in tensors[:5]), colors.shape[1], bg,
+                                   kernel_threads()) == -1
 
 
 def _common_args(bins: TileBins, tensors: tuple[Tensor, ...], D: int) -> list:

@@ -172,6 +172,8 @@ def validate_inputs(means: Tensor, quats: Tensor, scales: Tensor, opacities: Ten
             raise DataError(f"rasterize: {name} is on {t.device} but means is on {means.device}")
         if not torch.is_floating_point(t):
             raise DataError(f"rasterize: {name} must be a floating-point tensor, got {t.dtype}")
+    if kernel_backend.inputs_certainly_valid(means, quats, scales, opacities, colors, background):
+        return  # one native pass instead of the torch checks below (they name the culprit when it says no)
     flat = torch.cat([t.detach().reshape(-1).to(means.dtype) for t in tensors.values()])
     if not bool(torch.isfinite(flat).all()):  # one pass over everything; name the culprit only on failure
         for name, t in tensors.items():

@@ -26,7 +26,7 @@
 
 /* ABI: bump NBS_RASTER_ABI whenever an entry point's arguments or a constant below changes.  kernel.py
  * refuses a library whose version or constants differ from the ones it was written for. */
-#define NBS_RASTER_ABI 5
+#define NBS_RASTER_ABI 6
 const int32_t nbs_raster_abi_version = NBS_RASTER_ABI;
 const int32_t nbs_raster_tile = TILE;
 const int32_t nbs_raster_row_fixed = ROW_FIXED;
