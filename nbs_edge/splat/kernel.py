@@ -34,6 +34,8 @@ from nbs_edge.splat.types import GramStats
 _log = logging.getLogger(__name__)
 ROW_FIXED = 6  # == KernelConstants.row_fixed (checked at load): mean2d (2), conic (3), opacity (1), features
 GRAM_ROW = 21 + 28 + 1  # == KernelConstants.gram_row (checked at load): triangles of a 6x6 and a 7x7, sum w^2
+BLOCKS_DMAX = 8  # features the block path (csrc/composite_blocks.c) takes; nbs_raster_blocks_dmax can lower it
+PACKED_ROW = 20  # == KernelConstants.packed_row: floats per intersection of the forward's packed records
 
 LIB_STEM = "_raster_kernel"
 ABI_VERSION = 6  # nbs_raster_abi_version of the raster.c this module is written for
@@ -43,8 +45,8 @@ _loaded = False
 
 _i, _p, _f = ctypes.c_int, ctypes.c_void_p, ctypes.c_float
 _COMMON = [_i, _i, _i, _i, _p, _p, _p, _p, _p, _p, _i]  # W, H, tiles x, y, bins (2), Gaussians (4), D
-_FORWARD_ARGS = [_i] + _COMMON + [_p, _p, _p, _i]  # N first
-_BACKWARD_ARGS = [_i] + _COMMON + [_p, _p, _p, _p, _p, _i]
+_FORWARD_ARGS = [_i] + _COMMON + [_p, _p, _p, _p, _i]  # N first; outputs, packed records
+_BACKWARD_ARGS = [_i] + _COMMON + [_p, _p, _p, _p, _p, _p, _i]
 _GRAM_ARGS = [_i] + _COMMON + [_p, _i, _i, _p, _i]
 _VIEW = [_p, _p, _i, _i, _f, _f, _f]  # viewmat [16], intrinsics (fx, fy, cx, cy), W, H, near, far, eps2d
 # name: (argument types, result type); csrc/*.c
@@ -82,14 +84,15 @@ class KernelConstants:
     tile: int  # tile side in pixels (== binning.TILE_SIZE)
     row_fixed: int  # gradient row per intersection: mean2d (2), conic (3), opacity (1), then features (D)
     gram_row: int  # Gram row per intersection: upper triangles of the rgb 6x6 (21) and depth 7x7 (28) Grams
+    packed_row: int  # floats per intersection record the forward packs for the backward (block path)
     alpha_max: float
     alpha_min: float
     t_stop: float
 
 
-EXPECTED = KernelConstants(tile=TILE_SIZE, row_fixed=ROW_FIXED, gram_row=GRAM_ROW, alpha_max=ALPHA_MAX, alpha_min=ALPHA_MIN,
-                           t_stop=T_STOP)
-_INT_CONSTANTS = ("tile", "row_fixed", "gram_row")
+EXPECTED = KernelConstants(tile=TILE_SIZE, row_fixed=ROW_FIXED, gram_row=GRAM_ROW, packed_row=PACKED_ROW,
+                           alpha_max=ALPHA_MAX, alpha_min=ALPHA_MIN, t_stop=T_STOP)
+_INT_CONSTANTS = ("tile", "row_fixed", "gram_row", "packed_row")
 
 
 def library_path() -> Path | None:
@@ -267,14 +270,19 @@ class _CompositeFunction(torch.autograd.Function):
         t_final = torch.empty(H, W, dtype=torch.float32)
         last = torch.empty(H, W, dtype=torch.int32)
         threads = kernel_threads()
-        outputs = (_ptr(out), _ptr(t_final), _ptr(last), threads)
+        outputs = (_ptr(out), _ptr(t_final), _ptr(last))
+        packed = None  # the block path's per-intersection records, packed once here and read again by the backward
         if v1:
-            rc = lib.nbs_raster_v1_forward(*_common_args(bins, inputs, D), *outputs)
+            rc = lib.nbs_raster_v1_forward(*_common_args(bins, inputs, D), *outputs, threads)
         else:
-            rc = lib.nbs_raster_forward(features.shape[0], *_common_args(bins, inputs, D), *outputs)
+            blocks_dmax = min(BLOCKS_DMAX, ctypes.c_int32.in_dll(lib, "nbs_raster_blocks_dmax").value)
+            if blocks_dmax >= features.shape[1]:  # the block path runs
+                packed = torch.empty(max(bins.num_intersections, 1) * PACKED_ROW, dtype=torch.float32)
+            rc = lib.nbs_raster_forward(features.shape[0], *_common_args(bins, inputs, D), *outputs,
+                                        None if packed is None else _ptr(packed), threads)
         if rc != 0:
             raise MemoryError(f"raster kernel forward failed (code {rc})")
-        ctx.bins, ctx.v1 = bins, v1
+        ctx.bins, ctx.v1, ctx.packed = bins, v1, packed
         ctx.dtypes = (means2d.dtype, conics.dtype, opacities.dtype, dtype)
         ctx.save_for_backward(*inputs, t_final, last)
         ctx.mark_non_differentiable(last)
@@ -291,8 +299,11 @@ class _CompositeFunction(torch.autograd.Function):
         g_alpha = (torch.zeros(bins.height, bins.width) if grad_alpha is None else grad_alpha).float().contiguous()
         rows = torch.empty(M, ROW_FIXED + D, dtype=torch.float32)
         args = (*_common_args(bins, tuple(inputs), D), _ptr(t_final), _ptr(last), _ptr(g_out), _ptr(g_alpha),
-                _ptr(rows), kernel_threads())
-        rc = lib.nbs_raster_v1_backward(*args) if ctx.v1 else lib.nbs_raster_backward(N, *args)
+                _ptr(rows))
+        if ctx.v1:
+            rc = lib.nbs_raster_v1_backward(*args, kernel_threads())
+        else:
+            rc = lib.nbs_raster_backward(N, *args, None if ctx.packed is None else _ptr(ctx.packed), kernel_threads())
         if rc != 0:
             raise MemoryError(f"raster kernel backward failed (code {rc})")
         summed = reduce_rows(bins, rows, N)

@@ -28,7 +28,7 @@
 #define BLOCKS_NAME(name) BLOCKS_CAT(name, BLOCKS_ISA)
 
 #define KCHUNK 256
-#define PAR 20 /* packed per intersection: mx, my, a, b, c, o, features (8), Reach (x_lo, x_hi, y_lo, y_hi, kind), pad */
+#define PAR PACKED_ROW /* packed per intersection: mx, my, a, b, c, o, features (8), Reach (x_lo, x_hi, y_lo, y_hi, kind), pad */
 #define REACH_AT (6 + BLOCKS_DMAX)
 #define NSUM (ROW_FIXED + BLOCKS_DMAX)
 #define BSIDE 4               /* block side */
@@ -81,10 +81,11 @@ NBS_INLINE vf vexp(vf x) {
 
 #ifdef BLOCKS_SHARED /* once, in the base variant */
 /* [M][PAR] per intersection, in intersection order: its Gaussian's screen parameters, features (zero padded)
- * and Reach, so that the tile loops read their records sequentially; NULL when out of memory. */
-float *nbs_blocks_pack(const Scene *s, const Reach *reach, int num_threads) {
+ * and Reach, so that the tile loops read their records sequentially; written into `into` ([M][PAR], the caller's)
+ * or, when that is NULL, a new block (free() it); NULL when out of memory. */
+float *nbs_blocks_pack(const Scene *s, const Reach *reach, float *into, int num_threads) {
     const int64_t M = s->tile_offsets[s->tiles_x * s->tiles_y];
-    float *packed = (float *)malloc(sizeof(float) * (size_t)(M > 0 ? M : 1) * PAR);
+    float *packed = into != NULL ? into : (float *)malloc(sizeof(float) * (size_t)(M > 0 ? M : 1) * PAR);
     if (packed == NULL) return NULL;
 #pragma omp parallel for NBS_THREADS(num_threads) schedule(static)
     for (int64_t i = 0; i < M; ++i) {

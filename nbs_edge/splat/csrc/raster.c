@@ -31,6 +31,7 @@ const int32_t nbs_raster_abi_version = NBS_RASTER_ABI;
 const int32_t nbs_raster_tile = TILE;
 const int32_t nbs_raster_row_fixed = ROW_FIXED;
 const int32_t nbs_raster_gram_row = GRAM_ROW;
+const int32_t nbs_raster_packed_row = PACKED_ROW;
 const float nbs_raster_alpha_max = ALPHA_MAX;
 const float nbs_raster_alpha_min = ALPHA_MIN;
 const float nbs_raster_t_stop = T_STOP;
@@ -136,7 +137,7 @@ static void forward_tile(const Scene *s, const Reach *reach, int t, float *acc, 
 int nbs_raster_forward(int N, int width, int height, int tiles_x, int tiles_y, const int32_t *tile_offsets,
                        const int32_t *isect_gauss, const float *means2d, const float *conics,
                        const float *opacities, const float *features, int D, float *out_feat, float *out_T,
-                       int32_t *out_last, int num_threads) {
+                       int32_t *out_last, float *packed_out, int num_threads) {
     const Scene s = {width, height, tiles_x, tiles_y, D, tile_offsets, isect_gauss,
                      means2d, conics, opacities, features};
     const int n_tiles = tiles_x * tiles_y;
@@ -146,7 +147,7 @@ int nbs_raster_forward(int N, int width, int height, int tiles_x, int tiles_y, c
     BlocksForwardFn blocks_forward;
     BlocksBackwardFn blocks_backward;
     blocks_functions(&blocks_forward, &blocks_backward);
-    float *packed = blocks_path ? nbs_blocks_pack(&s, reach, num_threads) : NULL;
+    float *packed = blocks_path ? nbs_blocks_pack(&s, reach, packed_out, num_threads) : NULL;
     if (blocks_path && packed == NULL) {
         free(reach);
         return 1;
@@ -175,7 +176,7 @@ int nbs_raster_forward(int N, int width, int height, int tiles_x, int tiles_y, c
         nbs_blocks_free(&bs);
     }
     free(reach);
-    free(packed);
+    if (packed != packed_out) free(packed);
     return failed;
 }
 
@@ -312,17 +313,19 @@ int nbs_raster_backward(int N, int width, int height, int tiles_x, int tiles_y, 
                         const int32_t *isect_gauss, const float *means2d, const float *conics,
                         const float *opacities, const float *features, int D, const float *out_T,
                         const int32_t *out_last, const float *grad_feat, const float *grad_alpha, float *g_rows,
-                        int num_threads) {
+                        const float *packed_in, int num_threads) {
     const Scene s = {width, height, tiles_x, tiles_y, D, tile_offsets, isect_gauss,
                      means2d, conics, opacities, features};
     const int n_tiles = tiles_x * tiles_y;
-    Reach *reach = reach_table(&s, N, num_threads);
-    if (reach == NULL) return 1;
     const int blocks_path = D <= nbs_raster_blocks_dmax && D <= BLOCKS_DMAX;
+    /* the block path reads only the forward's packed records when given them (no Reach table, no packing) */
+    Reach *reach = blocks_path && packed_in != NULL ? NULL : reach_table(&s, N, num_threads);
+    if (reach == NULL && !(blocks_path && packed_in != NULL)) return 1;
     BlocksForwardFn blocks_forward;
     BlocksBackwardFn blocks_backward;
     blocks_functions(&blocks_forward, &blocks_backward);
-    float *packed = blocks_path ? nbs_blocks_pack(&s, reach, num_threads) : NULL;
+    float *own = blocks_path && packed_in == NULL ? nbs_blocks_pack(&s, reach, NULL, num_threads) : NULL;
+    const float *packed = packed_in != NULL ? packed_in : own;
     if (blocks_path && packed == NULL) {
         free(reach);
         return 1;
@@ -361,7 +364,7 @@ int nbs_raster_backward(int N, int width, int height, int tiles_x, int tiles_y, 
         free(g_f);
     }
     free(reach);
-    free(packed);
+    free(own);
     return failed;
 }
 

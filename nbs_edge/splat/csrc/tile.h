@@ -193,6 +193,7 @@ static inline Reach *reach_table(const Scene *s, int N, int num_threads) {
 /* ----------------------------------------------------------- block-vector path (composite_blocks.c) */
 #define BLOCKS_DMAX 8  /* features the block-vector path handles; more go through raster.c's Gaussian-outer loops */
 #define BLOCK_LANES 16 /* a 4 x 4 pixel block */
+#define PACKED_ROW 20  /* floats per intersection of nbs_blocks_pack's records (PAR in composite_blocks.c) */
 #if defined(__GNUC__)
 #define NBS_INTERNAL __attribute__((visibility("hidden")))
 #else
@@ -208,7 +209,7 @@ typedef struct {
     void *buf;      /* backward: per-lane gradient sums of a chunk of Gaussians */
 } BlockScratch;
 
-NBS_INTERNAL float *nbs_blocks_pack(const Scene *s, const Reach *reach, int num_threads);
+NBS_INTERNAL float *nbs_blocks_pack(const Scene *s, const Reach *reach, float *into, int num_threads);
 NBS_INTERNAL int nbs_blocks_reserve(BlockScratch *bs, int K);
 NBS_INTERNAL void nbs_blocks_free(BlockScratch *bs);
 typedef int (*BlocksForwardFn)(const Scene *s, const Reach *reach, int t, BlockScratch *bs, float *out_feat,
