@@ -19,6 +19,9 @@
 #error "compile composite_blocks_{v4,avx2,base}.c, which include this file"
 #endif
 #include "tile.h"
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
 
 /* vectors wider than the default clone's registers are only passed between always-inline helpers */
 #pragma GCC diagnostic ignored "-Wpsabi"
@@ -165,7 +168,20 @@ static int blocks_setup(const Scene *s, const Reach *reach, int t, BlockScratch 
     for (int b = 0; b < NBLOCKS; ++b) {
         int32_t *restrict ent = bs->ent + (size_t)b * cap;
         int32_t n = 0;
-        for (int k = 0; k < K; ++k) {
+        int k = 0;
+#if defined(__AVX512F__)
+        /* 16 Gaussians a step: the ones covering block b, compress-stored in order */
+        const __m512i bit = _mm512_set1_epi32(1 << b), step = _mm512_set1_epi32(16);
+        __m512i idx = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+        for (; k + 16 <= K; k += 16) {
+            const __m512i m = _mm512_cvtepu16_epi32(_mm256_loadu_si256((const __m256i *)(mask + k)));
+            const __mmask16 sel = _mm512_test_epi32_mask(m, bit);
+            _mm512_mask_compressstoreu_epi32(ent + n, sel, idx);
+            n += __builtin_popcount((unsigned)sel);
+            idx = _mm512_add_epi32(idx, step);
+        }
+#endif
+        for (; k < K; ++k) {
             ent[n] = k;
             n += (mask[k] >> b) & 1;
         }
