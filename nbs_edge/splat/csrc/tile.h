@@ -193,6 +193,7 @@ static inline Reach *reach_table(const Scene *s, int N, int num_threads) {
 /* ----------------------------------------------------------- block-vector path (composite_blocks.c) */
 #define BLOCKS_DMAX 8  /* features the block-vector path handles; more go through raster.c's Gaussian-outer loops */
 #define BLOCK_LANES 16 /* a 4 x 4 pixel block */
+#define PACKED_ROW 20  /* floats per intersection of nbs_blocks_pack's records (PAR in composite_blocks.c) */
 #if defined(__GNUC__)
 #define NBS_INTERNAL __attribute__((visibility("hidden")))
 #else
@@ -204,10 +205,11 @@ typedef struct {
     const float *packed; /* [M][20] packed record per intersection (nbs_blocks_pack, shared by the threads) */
     int32_t *ent;   /* [cap * 16 + 1] per-block lists: block b owns ent[off[b] .. off[b] + cnt[b]) */
     int32_t off[16], cnt[16];
+    uint16_t *mask; /* [cap] blocks_setup's per-Gaussian block masks */
     void *buf;      /* backward: per-lane gradient sums of a chunk of Gaussians */
 } BlockScratch;
 
-NBS_INTERNAL float *nbs_blocks_pack(const Scene *s, const Reach *reach, int num_threads);
+NBS_INTERNAL float *nbs_blocks_pack(const Scene *s, const Reach *reach, float *into, int num_threads);
 NBS_INTERNAL int nbs_blocks_reserve(BlockScratch *bs, int K);
 NBS_INTERNAL void nbs_blocks_free(BlockScratch *bs);
 typedef int (*BlocksForwardFn)(const Scene *s, const Reach *reach, int t, BlockScratch *bs, float *out_feat,
