@@ -27,7 +27,7 @@ ASAN_LIB := build/asan/_raster_kernel_asan.so
 KERNEL_TESTS := tests/splat/test_native_project.py tests/splat/test_native_sh.py tests/splat/test_native_binning.py \
 	tests/splat/test_kernel_paths.py tests/splat/test_kernel_gram.py tests/splat/test_kernel_abi.py \
 	tests/splat/test_raster_kernel_vs_reference.py tests/splat/test_fused_losses.py tests/splat/test_raster_api.py \
-	tests/fisher/test_hessian_exact.py
+	tests/fisher/test_hessian_exact.py tests/splat/test_native_validate.py
 asan: setup
 	mkdir -p $(dir $(ASAN_LIB))
 	$(CC) -O1 -g -fsanitize=address -fno-omit-frame-pointer -std=c11 -fno-math-errno -fno-trapping-math \
