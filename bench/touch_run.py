@@ -7,7 +7,8 @@
   held-out renders; the model is trained ``vision_steps`` steps from the lifted Gaussians. That state is the
   start of every method (same views, same model, same RNG).
 - touch phase, per method (``none``, ``random-touch``, ``fisher-touch``): ``touches`` rounds, each after
-  ``select_touch_every`` steps: candidates (``touch.TouchPlanner``, IK; the same RNG per round for every method),
+  ``select_touch_every`` steps: candidates (``touch.hull.touch_surface``: the model's surface or the masks'
+  visual hull by ``touch.surface_source``; ``touch.TouchPlanner``, IK; the same RNG per round for every method),
   the method's pick, then down its ranking (at most ``touch.max_attempts``) the touch, emulated on the twin's gel
   (``OfflineTactile``): the gel moves along the approach from the clearance pose until the contact monitor's
   deformation (``touch.ContactMeter`` on the simulated network's depth) passes the threshold (found to 0.05 mm),
@@ -41,7 +42,7 @@ from nbs_edge.sims.world import SimWorld
 from nbs_edge.splat.metrics import evaluate
 from nbs_edge.splat.trainer import Trainer
 from nbs_edge.splat.views import TrainingView
-from nbs_edge.touch.candidates import TouchCandidate, TouchPlanner, object_surface
+from nbs_edge.touch.candidates import TouchCandidate, TouchPlanner
 from nbs_edge.touch.contact import ContactMeter
 from nbs_edge.touch.evaluation import (
     local_errors,
@@ -51,6 +52,7 @@ from nbs_edge.touch.evaluation import (
     surface_error,
     top_quartile_fraction,
 )
+from nbs_edge.touch.hull import touch_surface
 from nbs_edge.touch.measure import TouchMeasurement, measure_touch
 from nbs_edge.touch.selection import FisherTouchStrategy, make_touch_strategy
 from nbs_edge.touch.supervision import contact_gaussians, contact_seeds, touch_view
@@ -190,14 +192,15 @@ def run_method(trial: Trial, start: dict, method: str, sizes: TouchSizes, tac: O
         if method == "none":
             continue
         model = trainer.snapshot()
-        surface = object_surface(model, cfg.touch.min_opacity)
+        surface, source = touch_surface(model, list(trainer.views), cfg.touch, np.asarray(cfg.scene.object_center),
+                                        cfg.planning.table_height_m)
         cands = planner.generate(surface, rng=np.random.default_rng([trial.seed, j, 0x70C4]))
         t1 = time.perf_counter()
         h_train = cache.get(model, list(trainer.views), trainer.active_sh_degree()) if cache and cands else None
         sel = strategy.select(cands, model, h_train)
         rec: dict[str, Any] = {"candidates": len(cands), "scores": _none_to_nan(sel.scores),
                                "selection_s": time.perf_counter() - t1, "attempts": [],
-                               "surface_points": len(surface.points),
+                               "surface_points": len(surface.points), "surface_source": source,
                                "surface_below_table": int((surface.points[:, 2] < table_z).sum())}
         for i in sel.ranked()[: cfg.touch.max_attempts]:
             out = offline_touch(tac, cands[i], cfg.touch)

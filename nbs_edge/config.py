@@ -588,6 +588,16 @@ class TouchConfig(Section):
     candidates: int = Field(20, gt=0, description="touch candidates per selection")
     selection_budget_s: float = Field(1.0, gt=0, description="anytime touch scoring returns the best so far")
     min_opacity: float = Field(0.5, ge=0, lt=1, description="candidate surface points: Gaussians above this opacity")
+    surface_source: Literal["model", "hull", "auto"] = Field(
+        "auto", description="candidate surface: the object's Gaussians (model), the visual hull of the training "
+        "views' object masks (hull: right for a specular object, whose sensor depth puts its Gaussians at the "
+        "reflection), or the model's unless it has fewer than `candidates` points or more than half of them below "
+        "the table, then the hull's (auto) (touch.hull)")
+    hull_voxel_m: float = Field(0.003, gt=0, description="visual hull: voxel size (m)")
+    hull_half_extent_m: float = Field(0.12, gt=0, description="visual hull: grid half extent around "
+                                      "scene.object_center (m), above the table")
+    hull_min_views: int = Field(2, gt=0, description="visual hull: a voxel is in it when at least this many mask "
+                                "views see it and none carves it")
     min_spacing_m: float = Field(0.004, ge=0, description="candidate surface points at least this far apart")
     gel_radius_m: float = Field(0.015, gt=0, description="radius of the gel hemisphere (tip = centre + r * axis)")
     standoff_m: float = Field(0.02, gt=0, description="pre-touch pose: gel tip this far from the expected surface")

@@ -3,7 +3,8 @@
 A round (every ``supervisor.select_touch_every`` steps after the last view selection, ``touches_to_add``
 of them) is
 
-    selection   candidates on the object's Gaussians (touch.TouchPlanner: IK, box, table), scored by
+    selection   candidates on the object's surface (``touch.surface_source``: its Gaussians or the masks'
+                visual hull, ``touch.hull``; touch.TouchPlanner: IK, box, table), scored by
                 ``touch.strategy`` within ``supervisor.budgets.touch_selection_budget_s`` against H_train
                 of every training view (``touch_cache``); the round's scores go to ``/touches``
     touch       down the ranking, at most ``touch.max_attempts`` candidates: a joint move to the clearance
@@ -44,9 +45,10 @@ from nbs_edge.supervisor.finish import evaluate_heldout
 from nbs_edge.supervisor.policies import CriticalFailure
 from nbs_edge.supervisor.session import TouchToRecord, record_touch
 from nbs_edge.supervisor.state import RunState
-from nbs_edge.touch.candidates import TouchCandidate, TouchPlanner, object_surface
+from nbs_edge.touch.candidates import TouchCandidate, TouchPlanner
 from nbs_edge.touch.depth_model import TactileDepth, make_tactile_depth
 from nbs_edge.touch.guarded import GuardedTouch, TactileSilentError, TouchOutcome, TouchPlan
+from nbs_edge.touch.hull import touch_surface
 from nbs_edge.touch.measure import TouchMeasurement, measure_touch
 from nbs_edge.touch.selection import FisherTouchStrategy, TouchSelection, make_touch_strategy
 from nbs_edge.touch.supervision import contact_gaussians, contact_seeds, touch_view
@@ -97,12 +99,17 @@ class TouchStage:
         self.rng = np.random.default_rng([cfg.scene.seed, 0x70C4])
         self.T_tcp_tactile = np.asarray(cfg.hand_eye.T_tcp_tactile, dtype=np.float64)
         self.ended: str | None = None  # why the touch phase ended early (touch_failure = end_touches)
+        self.surface_source = "model"  # where the last round's candidates came from ("model" or "hull")
 
     # ------------------------------------------------------------------ selection
 
-    def candidates(self, model: Gaussians, q_current: np.ndarray) -> tuple[list[TouchCandidate], np.ndarray]:
-        """Reachable candidates on the model's object surface, and its points [N, 3] (blocking: IK)."""
-        surface = object_surface(model, self.run.cfg.touch.min_opacity)
+    def candidates(self, model: Gaussians, q_current: np.ndarray, views: Sequence[TrainingView] = ()
+                   ) -> tuple[list[TouchCandidate], np.ndarray]:
+        """Reachable candidates on the object surface (``touch.surface_source``: the model's Gaussians or the
+        views' visual hull, ``touch.hull``), and its points [N, 3] (blocking: IK)."""
+        cfg = self.run.cfg
+        surface, self.surface_source = touch_surface(model, views, cfg.touch, np.asarray(cfg.scene.object_center),
+                                                     cfg.planning.table_height_m)
         return self.planner.generate(surface, rng=self.rng, q_current=q_current), surface.points
 
     def select(self, cands: list[TouchCandidate], obstacles: np.ndarray, model: Gaussians,
@@ -124,6 +131,7 @@ class TouchStage:
             "round": k, "step": run.step(), "strategy": sel.strategy, "scores": sel.scores, "n_scored": sel.n_scored,
             "elapsed_s": sel.elapsed, "estimate": sel.estimate, "best": sel.best, "order": choice.order,
             "errors": {str(i): e for i, e in sel.errors.items()}, "pullback_m": sel.pullback_m,
+            "surface_source": self.surface_source,
             "candidates": [{"gaussian": c.gaussian, "point": c.point.tolist(), "normal": c.normal.tolist(),
                             "T_base_sensor": c.T_base_sensor.tolist()} for c in choice.candidates]},
             time.monotonic_ns(), schema_name="nbs.TouchSelection")
@@ -147,7 +155,7 @@ class TouchStage:
             run.pre_touch_model = snapshot
             run.stats.pre_touch_eval = await evaluate_heldout(run)
         with run.stats.timed("touch_candidates"):
-            cands, obstacles = await asyncio.to_thread(self.candidates, snapshot, state.joint_positions)
+            cands, obstacles = await asyncio.to_thread(self.candidates, snapshot, state.joint_positions, views)
         with soft_budget("touch_selection", b.touch_selection_budget_s, run.events):
             choice = await asyncio.to_thread(self.select, cands, obstacles, snapshot, views, sh,
                                              b.touch_selection_budget_s)
