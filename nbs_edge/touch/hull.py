@@ -8,7 +8,7 @@ A specular object's sensor depth is the reflected path length, so its Gaussians 
 - carving: a voxel centre that projects inside a view's image (in front of the camera) is *seen* by it and
   *carved* when the view's object mask is off there; a view that does not see a voxel does not carve it;
   the hull is the voxels seen by at least ``touch.hull_min_views`` views and carved by none. Depth-only
-  (touch) views, and views without an object mask, take no part;
+  (touch) views, and views without an object mask or with an empty one, take no part;
 - surface: hull voxels with an empty 6-neighbour (below the table counts as full, so the hull's base on the
   table is not surface); the outward normal is minus the gradient of the occupancy smoothed by a
   Gaussian of ``NORMAL_SIGMA_VOXELS`` (on a sphere: within 6 deg of radial at 2 mm voxels, 19 deg at sigma 1).
@@ -51,8 +51,9 @@ class HullGrid:
 
 
 def mask_views(views: Sequence[TrainingView]) -> list[TrainingView]:
-    """The views that carve: with an image and an object mask (no depth-only touch views)."""
-    return [v for v in views if v.image is not None and v.object_mask is not None]
+    """The views that carve: with an image and a non-empty object mask (no depth-only touch views; a view
+    whose mask lost the object says nothing about where it is)."""
+    return [v for v in views if v.image is not None and v.object_mask is not None and bool(v.object_mask.any())]
 
 
 def carve(views: Sequence[TrainingView], centre: np.ndarray, half_extent_m: float, voxel_m: float,
@@ -61,7 +62,7 @@ def carve(views: Sequence[TrainingView], centre: np.ndarray, half_extent_m: floa
     docstring). DataError when no view has an image and an object mask, or the box is empty."""
     carvers = mask_views(views)
     if not carvers:
-        raise DataError(f"visual hull: none of the {len(views)} views has an image and an object mask")
+        raise DataError(f"visual hull: none of the {len(views)} views has an image and a non-empty object mask")
     c = np.asarray(centre, dtype=np.float64).reshape(3)
     lo = c - half_extent_m
     lo[2] = max(lo[2], table_z + 0.5 * voxel_m)

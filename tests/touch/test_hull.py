@@ -73,33 +73,45 @@ def test_a_view_that_does_not_see_a_voxel_does_not_carve_it():
     # b looks along +y at the far side of the grid with a narrow field of view and an empty mask
     narrow = PinholeCamera.from_fov(40, 40, 4.0)
     T_b = look_at(CENTRE + np.array([0.03, -0.5, 0.0]), CENTRE + np.array([0.03, 0.0, 0.0]))
-    b = TrainingView(np.zeros((40, 40, 3), np.float32), narrow, T_b, object_mask=np.zeros((40, 40), np.float32),
-                     name="b")
+    mask_b = np.zeros((40, 40), np.float32)
+    mask_b[:4, :4] = 1.0  # a corner keeps the mask non-empty (an empty one does not carve at all)
+    b = TrainingView(np.zeros((40, 40, 3), np.float32), narrow, T_b, object_mask=mask_b, name="b")
     grid = carve([full, b], CENTRE, 0.05, 0.004, 0.0, min_views=1)
     # brute force: b sees a voxel when it projects into its image in front of it
     n = grid.occupied.shape
     ijk = np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), axis=-1).reshape(-1, 3)
     pts = grid.centres(ijk)
-    seen_b = []
+    seen_b, carved_b = [], []
     for p in pts:
         pc = (inverse(T_b) @ np.append(p, 1.0))[:3]
         u, v = narrow.fx * pc[0] / pc[2] + narrow.cx, narrow.fy * pc[1] / pc[2] + narrow.cy
-        seen_b.append(pc[2] > 0 and 0 <= u < 40 and 0 <= v < 40)
-    seen_b = np.asarray(seen_b)
-    assert 0 < seen_b.sum() < len(pts) // 2
-    np.testing.assert_array_equal(grid.occupied.reshape(-1), ~seen_b)
+        seen = bool(pc[2] > 0 and 0 <= u < 40 and 0 <= v < 40)
+        seen_b.append(seen)
+        carved_b.append(seen and mask_b[int(v), int(u)] == 0)
+    seen_b, carved_b = np.asarray(seen_b), np.asarray(carved_b)
+    assert 0 < carved_b.sum() < seen_b.sum() < len(pts) // 2
+    np.testing.assert_array_equal(grid.occupied.reshape(-1), ~carved_b)
     np.testing.assert_array_equal(grid.seen.reshape(-1), 1 + seen_b)
 
 
-def test_no_mask_views_is_a_data_error_and_empty_masks_an_empty_surface():
+def test_no_mask_views_is_a_data_error_and_an_empty_hull_an_empty_surface():
     touch_view = TrainingView(None, CAM, look_at(CENTRE + [0, 0, 0.3], CENTRE, (1.0, 0.0, 0.0)),
                               depth=torch.full((CAM.height, CAM.width), 0.3), name="touch-000")
-    with pytest.raises(DataError, match="none of the 1 views has an image and an object mask"):
+    with pytest.raises(DataError, match="none of the 1 views has an image and a non-empty object mask"):
         carve([touch_view], CENTRE, 0.05, 0.004, 0.0)
     with pytest.raises(DataError, match="none of the 0 views"):
         carve([], CENTRE, 0.05, 0.004, 0.0)
     empty = [view_from(CENTRE + 0.35 * d, np.zeros((CAM.height, CAM.width), np.float32)) for d in fibonacci(4)]
-    s = hull_surface(carve(empty, CENTRE, 0.05, 0.004, 0.0))
+    with pytest.raises(DataError, match="none of the 4 views"):  # empty masks lost the object: they do not carve
+        carve(empty, CENTRE, 0.05, 0.004, 0.0)
+    # masks of a small sphere outside the grid: every voxel is carved, the surface is empty
+    elsewhere = CENTRE + np.array([0.15, 0.0, 0.0])
+    views = [view_from(CENTRE + 0.35 * d) for d in fibonacci(8)]
+    views = [TrainingView(v.image, CAM, v.T_world_camera, object_mask=sphere_mask(v.T_world_camera, elsewhere, 0.01))
+             for v in views]
+    grid = carve(views, CENTRE, 0.05, 0.004, 0.0)
+    assert grid.seen.min() >= 2 and not grid.occupied.any()
+    s = hull_surface(grid)
     assert s.points.shape == (0, 3) and s.normals.shape == (0, 3) and len(s.index) == 0
     cfg = NbsConfig()
     assert TouchPlanner.from_config(cfg, kinematics()).generate(s) == []  # the caller gets no candidate
