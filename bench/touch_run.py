@@ -8,7 +8,7 @@
   start of every method (same views, same model, same RNG).
 - touch phase, per method (``none``, ``random-touch``, ``fisher-touch``): ``touches`` rounds, each after
   ``select_touch_every`` steps: candidates (``touch.hull.touch_surface``: the model's surface or the masks'
-  visual hull by ``touch.surface_source``; ``touch.TouchPlanner``, IK; the same RNG per round for every method),
+  visual hull by ``touch.surface_source``, resolved once on the vision-phase model; ``touch.TouchPlanner``, IK; the same RNG per round for every method),
   the method's pick, then down its ranking (at most ``touch.max_attempts``) the touch, emulated on the twin's gel
   (``OfflineTactile``): the gel moves along the approach from the clearance pose until the contact monitor's
   deformation (``touch.ContactMeter`` on the simulated network's depth) passes the threshold (found to 0.05 mm),
@@ -52,7 +52,7 @@ from nbs_edge.touch.evaluation import (
     surface_error,
     top_quartile_fraction,
 )
-from nbs_edge.touch.hull import touch_surface
+from nbs_edge.touch.hull import surface_source, touch_surface
 from nbs_edge.touch.measure import TouchMeasurement, measure_touch
 from nbs_edge.touch.selection import FisherTouchStrategy, make_touch_strategy
 from nbs_edge.touch.supervision import contact_gaussians, contact_seeds, touch_view
@@ -171,6 +171,7 @@ class PreTouch:
     probe: Any  # touch.evaluation.ProbeTruth
     reference_errors: np.ndarray  # [REFERENCE_SAMPLES] pre-touch local errors at true surface samples
     shown: int  # the held-out view of the figure
+    surface_source: str  # where every method's candidates come from ("model" or "hull"; touch.hull)
 
 
 def run_method(trial: Trial, start: dict, method: str, sizes: TouchSizes, tac: OfflineTactile, planner: TouchPlanner,
@@ -192,15 +193,15 @@ def run_method(trial: Trial, start: dict, method: str, sizes: TouchSizes, tac: O
         if method == "none":
             continue
         model = trainer.snapshot()
-        surface, source = touch_surface(model, list(trainer.views), cfg.touch, np.asarray(cfg.scene.object_center),
-                                        cfg.planning.table_height_m)
+        surface = touch_surface(model, list(trainer.views), cfg.touch, np.asarray(cfg.scene.object_center),
+                                cfg.planning.table_height_m, pre.surface_source)
         cands = planner.generate(surface, rng=np.random.default_rng([trial.seed, j, 0x70C4]))
         t1 = time.perf_counter()
         h_train = cache.get(model, list(trainer.views), trainer.active_sh_degree()) if cache and cands else None
         sel = strategy.select(cands, model, h_train)
         rec: dict[str, Any] = {"candidates": len(cands), "scores": _none_to_nan(sel.scores),
                                "selection_s": time.perf_counter() - t1, "attempts": [],
-                               "surface_points": len(surface.points), "surface_source": source,
+                               "surface_points": len(surface.points), "surface_source": pre.surface_source,
                                "surface_below_table": int((surface.points[:, 2] < table_z).sum())}
         for i in sel.ranked()[: cfg.touch.max_attempts]:
             out = offline_touch(tac, cands[i], cfg.touch)
@@ -273,7 +274,8 @@ def run_task(scene: str, seed: int, sizes: dict, params: dict | None = None, met
     evals = evaluate(vision, trial.heldout, None, None, trainer.backend)
     shown = int(np.argmax([np.isfinite(object_depth_error(vision, v, trainer.backend)).sum() for v in trial.heldout]))
     error_map = object_depth_error(vision, trial.heldout[shown], trainer.backend)
-    pre = PreTouch(vision, truth.object_points, probe, reference, shown)
+    source = surface_source(vision, list(trial.initial), cfg.touch, cfg.planning.table_height_m)
+    pre = PreTouch(vision, truth.object_points, probe, reference, shown, source)
     planner = TouchPlanner.from_config(cfg, Gen3Kinematics.from_config(cfg))
     vision_s = time.perf_counter() - t0
     runs = [run_method(trial, start, m, sz, OfflineTactile(world, cfg), planner, pre) for m in (methods or METHODS)]

@@ -591,8 +591,9 @@ class TouchConfig(Section):
     surface_source: Literal["model", "hull", "auto"] = Field(
         "auto", description="candidate surface: the object's Gaussians (model), the visual hull of the training "
         "views' object masks (hull: right for a specular object, whose sensor depth puts its Gaussians at the "
-        "reflection), or the model's unless it has fewer than `candidates` points or more than half of them below "
-        "the table, then the hull's (auto) (touch.hull)")
+        "reflection), or auto: decided once, on the vision-phase model at the first touch round, the model's "
+        "unless it has fewer than `candidates` points or more than half of them below the table, then the hull's "
+        "(touch.hull)")
     hull_voxel_m: float = Field(0.003, gt=0, description="visual hull: voxel size (m)")
     hull_half_extent_m: float = Field(0.12, gt=0, description="visual hull: grid half extent around "
                                       "scene.object_center (m), above the table")

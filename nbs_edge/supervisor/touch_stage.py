@@ -48,7 +48,7 @@ from nbs_edge.supervisor.state import RunState
 from nbs_edge.touch.candidates import TouchCandidate, TouchPlanner
 from nbs_edge.touch.depth_model import TactileDepth, make_tactile_depth
 from nbs_edge.touch.guarded import GuardedTouch, TactileSilentError, TouchOutcome, TouchPlan
-from nbs_edge.touch.hull import touch_surface
+from nbs_edge.touch.hull import surface_source, touch_surface
 from nbs_edge.touch.measure import TouchMeasurement, measure_touch
 from nbs_edge.touch.selection import FisherTouchStrategy, TouchSelection, make_touch_strategy
 from nbs_edge.touch.supervision import contact_gaussians, contact_seeds, touch_view
@@ -99,7 +99,7 @@ class TouchStage:
         self.rng = np.random.default_rng([cfg.scene.seed, 0x70C4])
         self.T_tcp_tactile = np.asarray(cfg.hand_eye.T_tcp_tactile, dtype=np.float64)
         self.ended: str | None = None  # why the touch phase ended early (touch_failure = end_touches)
-        self.surface_source = "model"  # where the last round's candidates came from ("model" or "hull")
+        self.surface_source: str | None = None  # where candidates come from ("model" or "hull"; touch.hull)
 
     # ------------------------------------------------------------------ selection
 
@@ -108,8 +108,11 @@ class TouchStage:
         """Reachable candidates on the object surface (``touch.surface_source``: the model's Gaussians or the
         views' visual hull, ``touch.hull``), and its points [N, 3] (blocking: IK)."""
         cfg = self.run.cfg
-        surface, self.surface_source = touch_surface(model, views, cfg.touch, np.asarray(cfg.scene.object_center),
-                                                     cfg.planning.table_height_m)
+        table_z = cfg.planning.table_height_m
+        if self.surface_source is None:  # resolved on the first round's (vision-phase) model, then kept
+            self.surface_source = surface_source(model, views, cfg.touch, table_z)
+        surface = touch_surface(model, views, cfg.touch, np.asarray(cfg.scene.object_center), table_z,
+                                self.surface_source)
         return self.planner.generate(surface, rng=self.rng, q_current=q_current), surface.points
 
     def select(self, cands: list[TouchCandidate], obstacles: np.ndarray, model: Gaussians,

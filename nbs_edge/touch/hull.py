@@ -13,8 +13,8 @@ A specular object's sensor depth is the reflected path length, so its Gaussians 
   table is not surface); the outward normal is minus the gradient of the occupancy smoothed by a
   Gaussian of ``NORMAL_SIGMA_VOXELS`` (on a sphere: within 6 deg of radial at 2 mm voxels, 19 deg at sigma 1).
 
-``touch_surface`` is the one place the touch stage and ``bench.touch`` get their candidate surface from
-(``touch.surface_source``).
+``surface_source`` (resolved once per touch phase, on the vision-phase model) and ``touch_surface`` are the one
+place the touch stage and ``bench.touch`` get their candidate surface from (``touch.surface_source``).
 """
 
 from __future__ import annotations
@@ -129,17 +129,24 @@ def model_surface_usable(surface: SurfacePoints, touch: TouchConfig, table_z: fl
     return n >= touch.candidates and int((surface.points[:, 2] < table_z).sum()) * 2 <= n
 
 
-def touch_surface(model: Gaussians, views: Sequence[TrainingView], touch: TouchConfig, centre: np.ndarray,
-                  table_z: float) -> tuple[SurfacePoints, str]:
-    """The candidate surface by ``touch.surface_source`` and which one it is ("model" or "hull").
+def surface_source(model: Gaussians, views: Sequence[TrainingView], touch: TouchConfig, table_z: float) -> str:
+    """``touch.surface_source``, with "auto" resolved on ``model``: "model" when ``model_surface_usable`` or
+    no view has a mask, else "hull". Callers resolve it once, on the vision-phase model, and keep it for
+    the touch phase: the contact Gaussians of a first touch would otherwise make a mirror's model look
+    usable and pull every later candidate onto that one patch."""
+    if touch.surface_source != "auto":
+        return touch.surface_source
+    if model_surface_usable(object_surface(model, touch.min_opacity), touch, table_z) or not mask_views(views):
+        return "model"
+    return "hull"
 
-    model: the object's Gaussians (``object_surface``); hull: the masks' visual hull (DataError without
-    mask views); auto: the model's surface when ``model_surface_usable``, else the hull's (the model's
-    when no view has a mask).
-    """
-    if touch.surface_source == "hull":
-        return visual_hull_surface(views, touch, centre, table_z), "hull"
-    model_pts = object_surface(model, touch.min_opacity)
-    if touch.surface_source == "model" or model_surface_usable(model_pts, touch, table_z) or not mask_views(views):
-        return model_pts, "model"
-    return visual_hull_surface(views, touch, centre, table_z), "hull"
+
+def touch_surface(model: Gaussians, views: Sequence[TrainingView], touch: TouchConfig, centre: np.ndarray,
+                  table_z: float, source: str) -> SurfacePoints:
+    """The candidate surface from ``source`` (``surface_source``): "model", the object's Gaussians
+    (``object_surface``), or "hull", the views' visual hull (DataError without mask views)."""
+    if source == "hull":
+        return visual_hull_surface(views, touch, centre, table_z)
+    if source != "model":
+        raise DataError(f"touch surface: unknown source {source!r} (model or hull)")
+    return object_surface(model, touch.min_opacity)

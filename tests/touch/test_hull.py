@@ -13,7 +13,14 @@ from nbs_edge.errors import DataError
 from nbs_edge.geometry import PinholeCamera, inverse, look_at
 from nbs_edge.splat.views import TrainingView
 from nbs_edge.touch.candidates import TouchPlanner, object_surface
-from nbs_edge.touch.hull import NO_GAUSSIAN, carve, hull_surface, model_surface_usable, touch_surface
+from nbs_edge.touch.hull import (
+    NO_GAUSSIAN,
+    carve,
+    hull_surface,
+    model_surface_usable,
+    surface_source,
+    touch_surface,
+)
 from tests.sims.conftest import kinematics
 from tests.touch.touch_models import sphere_model
 
@@ -117,25 +124,30 @@ def test_no_mask_views_is_a_data_error_and_an_empty_hull_an_empty_surface():
     assert TouchPlanner.from_config(cfg, kinematics()).generate(s) == []  # the caller gets no candidate
 
 
-def test_surface_source_auto_falls_back_to_the_hull_when_the_model_is_under_the_table():
+def test_surface_source_auto_picks_the_hull_when_the_model_is_under_the_table():
     cfg = NbsConfig()
     cfg.touch.candidates = 20
     views = [view_from(CENTRE + 0.35 * d) for d in fibonacci(12)]
     good = sphere_model(300, CENTRE, RADIUS)
     assert model_surface_usable(object_surface(good, 0.5), cfg.touch, 0.0)
-    s, src = touch_surface(good, views, cfg.touch, CENTRE, 0.0)
-    assert src == "model" and len(s.points) == 300
+    assert surface_source(good, views, cfg.touch, 0.0) == "model"
+    assert len(touch_surface(good, views, cfg.touch, CENTRE, 0.0, "model").points) == 300
     mirrored = sphere_model(300, CENTRE * [1, 1, -1], RADIUS)  # the reflection: below the table
     assert not model_surface_usable(object_surface(mirrored, 0.5), cfg.touch, 0.0)
-    s, src = touch_surface(mirrored, views, cfg.touch, CENTRE, 0.0)
-    assert src == "hull" and np.all(s.points[:, 2] > 0)
-    assert touch_surface(mirrored, [], cfg.touch, CENTRE, 0.0)[1] == "model"  # no masks: nothing better
+    assert surface_source(mirrored, views, cfg.touch, 0.0) == "hull"
+    s = touch_surface(mirrored, views, cfg.touch, CENTRE, 0.0, "hull")
+    assert len(s.points) > 100 and np.all(s.points[:, 2] > 0)
+    few = sphere_model(10, CENTRE, RADIUS)  # above the table but fewer points than candidates
+    assert surface_source(few, views, cfg.touch, 0.0) == "hull"
+    assert surface_source(mirrored, [], cfg.touch, 0.0) == "model"  # no masks: nothing better
     cfg.touch.surface_source = "model"
-    assert touch_surface(mirrored, views, cfg.touch, CENTRE, 0.0)[1] == "model"
+    assert surface_source(mirrored, views, cfg.touch, 0.0) == "model"
     cfg.touch.surface_source = "hull"
-    assert touch_surface(good, views, cfg.touch, CENTRE, 0.0)[1] == "hull"
-    with pytest.raises(DataError):
-        touch_surface(good, [], cfg.touch, CENTRE, 0.0)
+    assert surface_source(good, views, cfg.touch, 0.0) == "hull"
+    with pytest.raises(DataError, match="none of the 0 views"):
+        touch_surface(good, [], cfg.touch, CENTRE, 0.0, "hull")
+    with pytest.raises(DataError, match="unknown source 'mesh'"):
+        touch_surface(good, views, cfg.touch, CENTRE, 0.0, "mesh")
 
 
 def test_mirror_like_twin_gets_feasible_candidates_from_the_hull():
@@ -152,7 +164,8 @@ def test_mirror_like_twin_gets_feasible_candidates_from_the_hull():
     own = object_surface(model, cfg.touch.min_opacity)
     assert not model_surface_usable(own, cfg.touch, table_z)
     assert planner.generate(own, rng=np.random.default_rng(0)) == []  # the bug: nothing reachable
-    s, src = touch_surface(model, trial.initial, cfg.touch, np.asarray(cfg.scene.object_center), table_z)
-    assert src == "hull" and np.all(s.points[:, 2] > table_z)
+    assert surface_source(model, trial.initial, cfg.touch, table_z) == "hull"
+    s = touch_surface(model, trial.initial, cfg.touch, np.asarray(cfg.scene.object_center), table_z, "hull")
+    assert np.all(s.points[:, 2] > table_z)
     cands = planner.generate(s, rng=np.random.default_rng(0))
     assert len(cands) >= cfg.touch.candidates // 2 and all(c.feasible for c in cands)
