@@ -56,13 +56,14 @@ async def finish(run: RunState, acq: Acquisition, heldout_psnr: Sequence[tuple[i
 
 
 def write_exports(run: RunState) -> None:
-    """model.ply at the trained SH degree, cameras.json and images/ (the poses the model was trained with)."""
+    """model.ply at the trained SH degree, cameras.json and images/ of the image views (the poses the model
+    was trained with; depth-only touch views have no image)."""
     trainer = run.trainer
     assert trainer is not None
     model = trainer.snapshot()
     exports.write_model(model, run.paths.ply, trainer.active_sh_degree())
-    views = list(trainer.views)
-    exports.write_cameras(views, [trainer.refined_pose(i) for i in range(len(views))], run.paths.root)
+    rows = [i for i, v in enumerate(trainer.views) if v.image is not None]
+    exports.write_cameras([trainer.views[i] for i in rows], [trainer.refined_pose(i) for i in rows], run.paths.root)
 
 
 def record_final_model(run: RunState) -> None:
