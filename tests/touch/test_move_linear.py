@@ -147,7 +147,7 @@ def test_replay_arm_emulates_it_with_the_nearest_recorded_pose(tmp_path):
             t0 = time.monotonic()
             state = await arm.move_linear(target, 0.1, timeout=10.0)
             took = time.monotonic() - t0
-            assert np.array_equal(state.T_base_tcp, target)
+            assert np.allclose(state.T_base_tcp, target, atol=1e-9)  # the recorded pose (a quaternion round trip)
             assert arm._move_speed == 0.25  # the cap is back
             return np.linalg.norm(target[:3, 3] - start[:3, 3]) / 0.1, took
 
