@@ -155,11 +155,11 @@ def test_no_tactile_sensor_or_depth_model_is_a_config_error_before_anything_move
 
 
 class PressHook:
-    """The twin's depth network, but once the true gel press exceeds 1 mm ``on_press(hook, depth)`` decides the
-    output (``hook.model.device`` is the SimTactile)."""
+    """The twin's depth network, but once the true gel press exceeds ``press_m`` ``on_press(hook, depth)`` decides
+    the output (``hook.model.device`` is the SimTactile)."""
 
-    def __init__(self, model, on_press):
-        self.model, self.on_press = model, on_press
+    def __init__(self, model, on_press, press_m: float = 1e-3):
+        self.model, self.on_press, self.press_m = model, on_press, press_m
         self.needs_reference = model.needs_reference
         self.fired = 0
 
@@ -167,21 +167,21 @@ class PressHook:
         d = self.model.predict(frame, reference)
         truth = self.model.device.ground_truth(frame.provenance.seq)
         gel = self.model.cfg.gel_radius_m
-        if truth.contact.any() and gel - float(truth.radial_depth[truth.contact].min()) > 1e-3:
+        if truth.contact.any() and gel - float(truth.radial_depth[truth.contact].min()) > self.press_m:
             self.fired += 1
             return self.on_press(self, d)
         return d
 
 
-def run_with_depth(monkeypatch, tmp_path, on_press, **sections):
-    """A one-touch run whose tactile depth model is wrapped by PressHook(on_press)."""
+def run_with_depth(monkeypatch, tmp_path, on_press, press_m: float = 1e-3, **sections):
+    """A one-touch run whose tactile depth model is wrapped by PressHook(on_press, press_m)."""
     from nbs_edge.supervisor import runtime
 
     real = runtime.touch_depth_model
     hooks = []
 
     def wrapped(cfg, rig):
-        hooks.append(PressHook(real(cfg, rig), on_press))
+        hooks.append(PressHook(real(cfg, rig), on_press, press_m))
         return hooks[-1]
 
     monkeypatch.setattr(runtime, "touch_depth_model", wrapped)
@@ -210,7 +210,9 @@ def test_a_tactile_sensor_that_goes_silent_in_contact_stops_the_touch_by_policy(
         hook.model.device.go_silent()
         return d
 
-    sup, outcome, hook = run_with_depth(monkeypatch, tmp_path, silence,
+    # silent from the first frame in contact: a frame already taken must not let the touch complete (at 1 mm of
+    # press the capture frame itself could be the one measured, and the touch would land before the silence)
+    sup, outcome, hook = run_with_depth(monkeypatch, tmp_path, silence, press_m=0.0,
                                         supervisor={"touches_to_add": 2, "touch_failure": policy})
     assert hook.fired >= 1
     failures = [e for e in sup.events.of_kind("failure", "touch") if "no frame" in e.message]
