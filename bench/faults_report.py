@@ -25,8 +25,10 @@ def write_markdown(doc: dict, path: Path) -> None:
              f"{lb[0]:.1f}/{lb[1]:.1f}/{lb[2]:.1f} at the end. CPU time of the cases (the bench process and the "
              f"runs it waited for): {doc.get('cpu_seconds', 0) / 60:.1f} min, which hardly grows with the load: on "
              "2 quiet cores the matrix needs at least half of it as wall time, plus the runs' waits.", "",
-             "Touches: the supervisor on this commit records no touches (no touch stage yet), so every run row "
-             "counts 0 before and 0 after.", "",
+             "Touches: the fault runs use tiny configs without a touch phase (supervisor.touches_to_add = 0), so "
+             "every run row counts 0 touches before and after; the touch stage's own faults (silent sensor, NaN "
+             "depth, contact during the standoff, a recorded touch restored by resume) are tests in "
+             "tests/hil/test_touch_run.py and tests/touch/.", "",
              "Held: exit code as the issue asks, arm stopped first where it was moving, no view, touch or message "
              "recorded before the fault missing after it (messages per file, counted by the independent `mcap` "
              "reader), and every behaviour check passed. n/a: not applicable to the row (no arm moving, no "
