@@ -190,8 +190,8 @@ def quick(args: argparse.Namespace, console: Console) -> dict:
 
 
 SCENES = ["mirror-like", "bunny"]
-SPLITS = {"dev": range(100, 200), "test": range(0, 5)}
-DEFAULT_SEEDS = {"dev": [100, 101], "test": [0, 1, 2, 3, 4]}
+SPLITS = {"dev": range(100, 200), "test": range(0, 8)}
+DEFAULT_SEEDS = {"dev": [100, 101], "test": list(range(8))}
 PARAMS: dict = {}  # chosen on dev seeds (bench/results/touch_notes.md); the test split runs with these
 SMALL = {"width": 64, "height": 48, "vision_views": 6, "eval_views": 10, "vision_steps": 300, "select_touch_every": 40,
          "tail_steps": 80, "candidates": 10, "max_gaussians": 2000}
