@@ -72,6 +72,7 @@ from nbs_edge.sims.scenes import build_scene  # noqa: E402
 from nbs_edge.splat.metrics import evaluate  # noqa: E402
 from nbs_edge.splat.trainer import Trainer  # noqa: E402
 
+NOTES = "fewshot_notes.md"  # appended to every few-shot table written in bench/results/
 PAPER = {  # Blender bunny, 6 views: PSNR / SSIM / LPIPS, D-ABS where given (NBS_PIPELINE.md)
     "no-depth": {"psnr": 15.66, "ssim": 0.49, "lpips": 0.53},
     "pearson": {"psnr": 18.32, "ssim": 0.54, "lpips": 0.45},
@@ -191,6 +192,9 @@ def write_markdown(doc: dict, path: Path) -> None:
         lines.append(f"| {e['view']} | {e['global']:.4f} | {e['per_mask']:.4f} | {e['object_global']:.4f} "
                      f"| {e['object_per_mask']:.4f} | {e['relabelled']} | {e['sensor_kept']} |")
     lines += ["", f"Command: `{doc.get('command')}`", ""]
+    notes = path.parent / NOTES
+    if notes.is_file():  # the hand-written reading of the table (rows, what it shows)
+        lines += [notes.read_text().rstrip(), ""]
     path.write_text("\n".join(lines) + "\n")
 
 

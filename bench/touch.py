@@ -10,7 +10,7 @@ steps for every method), then ``--touches`` touches by ``none`` / ``random-touch
 same steps; held-out D-ABS-O and PSNR, the surface error against the object's true surface samples, the
 top-quartile fraction of the touches; paired differences with 95 % CIs, a Markdown table and a PNG (touch
 locations over the pre-touch error map). Seeds 100-199 are for development and parameter choice (``--split
-dev``, the default: seeds 100-101), seeds 0-4 the test set (``--split test``) for the committed results;
+dev``, the default: seeds 100-101), seeds 0-7 the test set (``--split test``) for the committed results;
 seeds outside a split are refused, and so are ``--param`` overrides on the test split (its parameters are
 ``PARAMS``, chosen on dev seeds). Runs go through bench.sweep (a local pool of ``--jobs`` processes, or Ray), one
 record per (scene, seed) in runs/sweeps/<name>/ (``--resume`` skips finished ones); results carry the commit,
@@ -210,7 +210,7 @@ def parse_param(text: str) -> tuple[str, float | int | str]:
 
 
 def check_seeds(split: str, seeds: list[int]) -> None:
-    """ConfigError unless every seed belongs to the split (dev 100-199, test 0-4)."""
+    """ConfigError unless every seed belongs to the split (dev 100-199, test 0-7)."""
     check_split_seeds("touch", SPLITS, split, seeds)
 
 

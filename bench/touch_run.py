@@ -70,7 +70,7 @@ class TouchSizes:
     width: int = 96
     height: int = 72
     vision_views: int = 8
-    eval_views: int = 20
+    eval_views: int = 34  # held-out views: the NBV protocol's 34 (issue 15)
     vision_steps: int = 600
     touches: int = 10
     select_touch_every: int = 60
