@@ -119,6 +119,12 @@ def stale_reason(commit: str | None, dirty: bool | None = False) -> str | None:
     return None
 
 
+def notes_lines(table: Path, notes_name: str) -> list[str]:
+    """The hand-written notes file ``notes_name`` beside a results table, as lines to append (none if absent)."""
+    notes = table.parent / notes_name
+    return [notes.read_text().rstrip(), ""] if notes.is_file() else []
+
+
 def stale_banner(doc: dict) -> list[str]:
     """Markdown lines marking a results document STALE (``stale_reason``), or none."""
     stale = stale_reason(doc.get("commit"), doc.get("dirty"))

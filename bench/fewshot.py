@@ -48,7 +48,7 @@ import torch  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.progress import Progress  # noqa: E402
 
-from bench.common import RESULTS_DIR, provenance, stale_banner  # noqa: E402
+from bench.common import RESULTS_DIR, notes_lines, provenance, stale_banner  # noqa: E402
 from bench.fewshot_setup import (  # noqa: E402, F401  (SCENE, VIEWS, capture, depth_errors: used by the tests)
     METHODS,
     SCENE,
@@ -192,9 +192,7 @@ def write_markdown(doc: dict, path: Path) -> None:
         lines.append(f"| {e['view']} | {e['global']:.4f} | {e['per_mask']:.4f} | {e['object_global']:.4f} "
                      f"| {e['object_per_mask']:.4f} | {e['relabelled']} | {e['sensor_kept']} |")
     lines += ["", f"Command: `{doc.get('command')}`", ""]
-    notes = path.parent / NOTES
-    if notes.is_file():  # the hand-written reading of the table (rows, what it shows)
-        lines += [notes.read_text().rstrip(), ""]
+    lines += notes_lines(path, NOTES)  # the hand-written reading of the table (rows, what it shows)
     path.write_text("\n".join(lines) + "\n")
 
 

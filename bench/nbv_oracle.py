@@ -31,12 +31,12 @@ from rich.progress import Progress  # noqa: E402
 
 from bench.common import RESULTS_DIR, provenance, stale_banner  # noqa: E402
 from bench.nbv import check_seeds  # noqa: E402
-from bench.nbv_setup import Sizes, build_trial  # noqa: E402
+from bench.nbv_run import _nan_to_none, cached_trial  # noqa: E402
+from bench.nbv_setup import Sizes  # noqa: E402
 from bench.nbv_stats import kendall_tau  # noqa: E402
-from bench.sweep import LocalExecutor, Task, make_executor, run_sweep  # noqa: E402
+from bench.sweep import Task, make_executor, run_sweep  # noqa: E402
 
 STRATEGIES = ("fisher-depth", "fisher-rgb", "fisher-combined", "farthest")
-_TRIALS: dict = {}
 
 
 def run_forced(scene: str, seed: int, j: int, sizes: dict) -> dict:
@@ -47,11 +47,7 @@ def run_forced(scene: str, seed: int, j: int, sizes: dict) -> dict:
     from nbs_edge.splat.trainer import Trainer
 
     sz = Sizes(**sizes)
-    key = (scene, seed, sz)
-    if key not in _TRIALS:
-        _TRIALS.clear()
-        _TRIALS[key] = build_trial(scene, seed, sz, "auto", "v2")
-    trial = _TRIALS[key]
+    trial = cached_trial(scene, seed, sz)
     cfg = trial.cfg.model_copy(deep=True)
     trainer = Trainer(trial.initial_model(), list(trial.initial), cfg.train, cfg.splat, seed=seed)
     trainer.train(sz.select_every)
@@ -63,7 +59,7 @@ def run_forced(scene: str, seed: int, j: int, sizes: dict) -> dict:
         for method in STRATEGIES:
             fc = cfg.fisher.model_copy(update={"strategy": method})
             sel = ViewSelector(fc, seed=seed).select(snap, list(trainer.views), cams, trainer.active_sh_degree())
-            strategies[method] = {"scores": [None if s != s else float(s) for s in sel.scores], "best": sel.best}
+            strategies[method] = {"scores": _nan_to_none(sel.scores), "best": sel.best}
     trainer.add_view(trial.pool[offer[j]])
     trainer.train(sz.steps - trainer.step_count)
     m = evaluate(trainer.snapshot(), trial.heldout, None, None, trainer.backend)
@@ -142,7 +138,7 @@ def main(argv: list[str] | None = None) -> None:
     meta = provenance(["bench.nbv_oracle", *(sys.argv[1:] if argv is None else argv)],
                       {"sizes": sz, "scenes": args.scenes, "strategies": list(STRATEGIES)})
     console = Console()
-    executor = make_executor(args.ray, args.jobs) if args.ray else LocalExecutor(args.jobs)
+    executor = make_executor(args.ray, args.jobs)
     with Progress(console=console) as bar:
         task_bar = bar.add_task("nbv_oracle", total=len(tasks))
         records = run_sweep(tasks, Path("runs/sweeps/nbv_oracle"), executor, args.resume,

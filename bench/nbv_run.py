@@ -108,9 +108,13 @@ _TRIALS: dict[tuple, Trial] = {}
 def run_task(scene: str, seed: int, method: str, sizes: dict, hessian: str = "auto", sims: str = "v2",
              fisher: dict | None = None, time_rebuild: bool = False) -> dict:
     """One (scene, seed, method[, fisher overrides]) run; the trial is built once per worker process."""
-    sz = Sizes(**sizes)
-    key = (scene, seed, sz, hessian, sims)
+    return run_method(cached_trial(scene, seed, Sizes(**sizes), hessian, sims), method, seed, fisher, time_rebuild)
+
+
+def cached_trial(scene: str, seed: int, sizes: Sizes, hessian: str = "auto", sims: str = "v2") -> Trial:
+    """The trial of (scene, seed, sizes, hessian, sims), built once per worker process (the last one is kept)."""
+    key = (scene, seed, sizes, hessian, sims)
     if key not in _TRIALS:
         _TRIALS.clear()
-        _TRIALS[key] = build_trial(scene, seed, sz, hessian, sims)
-    return run_method(_TRIALS[key], method, seed, fisher, time_rebuild)
+        _TRIALS[key] = build_trial(scene, seed, sizes, hessian, sims)
+    return _TRIALS[key]

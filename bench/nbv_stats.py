@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.common import stale_banner
+from bench.common import notes_lines, stale_banner
 from bench.nbv_run import LAMBDAS, METRICS, grid_key
 from nbs_edge.fisher.scoring import REDUCTIONS
 
@@ -163,9 +163,7 @@ def write_markdown(doc: dict, path: Path) -> None:
                   f"({'measured' if cs['rebuild_measured'] else 'estimated from the per-view cost'}), "
                   f"actions {cs['actions']}.", ""]
     lines += [f"Command: `{doc.get('command')}`", ""]
-    notes = path.parent / NOTES
-    if notes.is_file():  # the hand-written analysis of the development seeds (what was found and tried)
-        lines += [notes.read_text().rstrip(), ""]
+    lines += notes_lines(path, NOTES)  # the hand-written analysis (what the tables say, what was found and tried)
     path.write_text("\n".join(lines) + "\n")
 
 

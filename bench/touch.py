@@ -55,6 +55,7 @@ from bench.common import (
     set_threads,
     write_results,
 )
+from bench.nbv import SPLITS as NBV_SPLITS
 from bench.nbv_setup import bench_config
 from bench.sweep import SweepError, Task, make_executor, run_sweep
 from bench.touch_run import TouchSizes, touch_config
@@ -190,8 +191,8 @@ def quick(args: argparse.Namespace, console: Console) -> dict:
 
 
 SCENES = ["mirror-like", "bunny"]
-SPLITS = {"dev": range(100, 200), "test": range(0, 8)}
-DEFAULT_SEEDS = {"dev": [100, 101], "test": list(range(8))}
+SPLITS = NBV_SPLITS  # dev 100-199, test 0-7: the protocol of bench.nbv and bench.fewshot
+DEFAULT_SEEDS = {"dev": [100, 101], "test": list(NBV_SPLITS["test"])}
 PARAMS: dict = {}  # chosen on dev seeds (bench/results/touch_notes.md); the test split runs with these
 SMALL = {"width": 64, "height": 48, "vision_views": 6, "eval_views": 10, "vision_steps": 300, "select_touch_every": 40,
          "tail_steps": 80, "candidates": 10, "max_gaussians": 2000}
