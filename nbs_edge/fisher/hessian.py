@@ -72,7 +72,7 @@ def compute_hessian(params: GaussianParams, camera: RasterCamera, method: str = 
     """Dispatch to one method (see module docstring). ``backend`` is used by ``hutchinson`` only."""
     if params.sh_jac is not None:  # colour columns -> SH coefficient columns (fisher.sh_hessian)
         return expand_sh(compute_hessian(params.without_sh(), camera, method, variant, background, probes, backend,
-                                         generator), params.sh_jac, GEOMETRY_WIDTH)
+                                         generator, depth_target), params.sh_jac, GEOMETRY_WIDTH)
     if variant not in VARIANTS:
         raise DataError(f"compute_hessian: variant must be one of {VARIANTS}, got {variant!r}")
     if depth_target not in DEPTH_TARGETS:

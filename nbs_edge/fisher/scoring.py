@@ -24,6 +24,7 @@ in a Hessian -> ``DataError`` naming which (the selector records that candidate 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -155,17 +156,24 @@ def score_parts(h_cand: ViewHessian, h_train: HTrain, weights: ScoreWeights, lam
     if lam <= 0:
         raise DataError(f"fisher score: lambda must be > 0, got {lam}")
     seen = h_train.seen(tuple(o for o, _ in outputs))
+    # 1 / (H_train + lambda) is finite and > 0, so a NaN/inf entry of H_cand makes its row, and the total,
+    # non-finite: one check of the total instead of one per entry (_check_finite then names the count)
     if weights.combine == "hessian":
         Hc = apply_mask(combine(h_cand, weights), object_prob)
-        _check_finite("H_cand", Hc)
         rows = _rows_against(Hc, h_train.reciprocal(weights, lam, reduction), reduction)
+        checked = [Hc]
     else:
         rows = torch.zeros(h_train.num_gaussians, dtype=torch.float64)
+        checked = []
         for o, w in outputs:
             Hc = apply_mask(getattr(h_cand, o), object_prob)
-            _check_finite("H_cand", Hc)
             rows += w * _rows_against(Hc, h_train.reciprocal(o, lam, reduction), reduction)
-    return ScoreParts(float(rows.sum()), float(rows[~seen].sum()))
+            checked.append(Hc)
+    total = float(rows.sum())
+    if not math.isfinite(total):
+        for Hc in checked:
+            _check_finite("H_cand", Hc)
+    return ScoreParts(total, float(rows[~seen].sum()))
 
 
 def score(h_cand: ViewHessian, h_train: HTrain, weights: ScoreWeights, lam: float = 1e-6,

@@ -60,6 +60,7 @@ SIGNATURES: dict[str, tuple[list, type | None]] = {
     "nbs_project_backward": ([_i, _p, _p, _p, _p, *_VIEW, _p, _p, _p, _p, _p, _p, _p, _p, _i], _i),
     "nbs_sh_forward": ([_i, _i, _i, _p, _p, _p, _p, _p, _i], None),
     "nbs_sh_backward": ([_i, _i, _i, _p, _p, _p, _p, _p, _p, _p, _p, _p, _i], _i),
+    "nbs_sh_color_jacobian": ([_i, _i, _i, _p, _p, _p, _p, _i], None),
     "nbs_bin_count": ([_i, _p, _p, _p, _i, _i, _p, _p], ctypes.c_int64),
     "nbs_bin_fill": ([_i, _p, _p, _p, _p, _i, _i, _p, _p, _p, _p, _p, _p, _p], _i),
     "nbs_reduce_rows": ([_i, _i, _p, _p, _p, _p, _i], None),

@@ -157,6 +157,17 @@ class _ShFunction(torch.autograd.Function):
         return gm.to(dm), gc.to(dc), g0.to(d0), gn.to(dn), None
 
 
+def sh_color_jacobian_native(means: Tensor, colors: Tensor, campos: Tensor, degree: int) -> Tensor:
+    """d colour / d SH coefficient [N, (degree + 1)^2, C] in C (csrc/sh.c): Y_k(dir) where the colour is not
+    clamped; the values of ``fisher.sh_hessian.sh_color_jacobian`` (float32)."""
+    N, C = colors.shape
+    K = (degree + 1) ** 2
+    args = [_f32(means), _f32(campos), _f32(colors)]
+    jac = torch.empty(N, K, C)
+    library().nbs_sh_color_jacobian(N, degree, C, *_ptrs(args), jac.data_ptr(), kernel_threads())
+    return jac
+
+
 def sh_colors_native(means: Tensor, campos: Tensor, sh0: Tensor, shN: Tensor, degree: int) -> Tensor:
     """RGB [N, 3] seen from ``campos`` [3]: means [N, 3], sh0 [N, 1, 3], shN [N, K, 3], 1 <= degree <= 3
     ((degree + 1)^2 - 1 <= K); same values as ``sh.view_colors_torch``."""

@@ -138,6 +138,11 @@ def test_nan_and_shape_errors_are_typed():
     bad.depth[2, 3] = math.nan
     with pytest.raises(DataError, match="H_cand has NaN"):
         score(bad, train, ScoreWeights.preset("depth"))
+    inf_rgb = ViewHessian(hc.rgb.clone(), hc.depth.clone(), "x")
+    inf_rgb.rgb[4, 0] = math.inf  # the colour output's entry, under each way of combining the outputs
+    for preset in ("combined", "combined-hessian", "rgb"):
+        with pytest.raises(DataError, match="H_cand has NaN/inf entries for 1 Gaussians"):
+            score(inf_rgb, train, ScoreWeights.preset(preset))
     with pytest.raises(DataError, match="NaN"):
         train.add(bad)
     assert train.num_views == 1  # nothing was added

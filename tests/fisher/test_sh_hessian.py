@@ -156,3 +156,24 @@ def test_a_new_viewing_direction_earns_information_in_the_higher_bands():
         return type(h)(z, torch.zeros_like(z), h.method)
 
     assert score(sh_only(hess(other)), h_train, rgb, 1e-6) > 5 * score(sh_only(hess(again)), h_train, rgb, 1e-6)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_depth_target_reaches_the_view_hessian_under_sh(method):
+    """With SH columns the depth Hessian is still of the requested depth target (D / alpha or D): the SH
+    expansion leaves the geometry columns of both outputs as the plain-colour call computes them."""
+    degree = 2
+    params, cam, coeffs = _scene(degree)
+    campos = _campos(cam)
+    colors = _colours(params.means, coeffs, campos, degree)
+    sp = GaussianParams(params.means, params.quats, params.scales, params.opacities, colors,
+                        sh_color_jacobian(params.means, colors, campos, degree))
+    plain = GaussianParams(params.means, params.quats, params.scales, params.opacities, colors)
+    by_target = {}
+    for target in ("normalized", "expected"):
+        h_sh = compute_hessian(sp, cam, method, background=BG, depth_target=target)
+        h = compute_hessian(plain, cam, method, background=BG, depth_target=target)
+        assert torch.equal(h_sh.depth[:, :11], h.depth[:, :11]), target
+        assert torch.equal(h_sh.rgb[:, :11], h.rgb[:, :11]), target
+        by_target[target] = h_sh.depth[:, :11]
+    assert _rel(by_target["normalized"], by_target["expected"]) > 1e-3  # the two targets differ in this scene

@@ -132,6 +132,24 @@ def test_threads_give_identical_grams(scene_factory, camera_factory):
     assert torch.equal(one.rgb, two.rgb) and torch.equal(one.depth, two.depth) and torch.equal(one.w2, two.w2)
 
 
+def test_every_reduction_build_matches(dense_scene_factory, rel_err):
+    """The AVX-512 reduction (gram_reduce_row_v4, used on CPUs that have it) and the portable one (what the
+    ISA cap 0 selects) against the float64 oracle: the same Grams up to float rounding."""
+    from tests.splat.test_kernel_paths import kernel_setting
+
+    params, cam = dense_scene_factory(800, 48, 32)
+    args, _ = gram_args(params, cam, torch.float32)
+    best = kernel.gram_kernel(*args)
+    with kernel_setting("nbs_raster_isa_cap", 0):
+        portable = kernel.gram_kernel(*args)
+        assert_grams_match(args, torch.tensor([0.3, 0.6, 0.1]), rel_err)
+    assert_grams_match(args, torch.tensor([0.3, 0.6, 0.1]), rel_err)
+    for name in ("rgb", "depth", "w2"):
+        assert rel_err(getattr(best, name), getattr(portable, name)) <= 1e-6, name
+    if kernel.simd_level() == 2:  # two builds ran: their sums are added in different orders
+        assert not torch.equal(best.rgb, portable.rgb)
+
+
 # ------------------------------------------------------------------ end to end: Hessian vs brute force
 
 BG = torch.tensor([0.2, 0.5, 0.1], dtype=torch.float64)

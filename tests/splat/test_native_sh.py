@@ -41,3 +41,21 @@ def test_colours_and_gradients_match_torch(degree, rel_err):
         assert rel_err(a, b) <= TOL, (name, degree, rel_err(a, b))
     k = (degree + 1) ** 2 - 1
     assert not bool(results[0][4][:, k:].any())  # coefficients above the active degree get nothing
+
+
+@pytest.mark.parametrize("degree", [0, 1, 2, 3])
+def test_fisher_sh_jacobian_matches_torch(degree):
+    """native.sh_color_jacobian_native (FisherRF's d colour / d SH) against the torch path in float64."""
+    from nbs_edge.fisher.sh_hessian import sh_color_jacobian
+    from nbs_edge.splat.native import sh_color_jacobian_native
+
+    g = torch.Generator().manual_seed(10 + degree)
+    means, campos = torch.randn(400, 3, generator=g), torch.tensor([0.3, -1.9, 2.2])
+    colors = torch.rand(400, 3, generator=g) - 0.3
+    colors[colors < 0] = 0.0  # a clamped channel: zero derivative
+    native = sh_color_jacobian_native(means, colors, campos, degree)
+    ref = sh_color_jacobian(means.double(), colors.double(), campos.double(), degree, native=False)
+    assert native.shape == ref.shape == (400, (degree + 1) ** 2, 3)
+    assert bool((native == 0).any()) and bool((native != 0).any())
+    assert float((native.double() - ref).abs().max()) < TOL
+    assert torch.equal(sh_color_jacobian(means, colors, campos, degree), native)  # the float32 default path

@@ -326,6 +326,31 @@ int nbs_project_backward(int N, const float *means, const float *quats, const fl
  * rows are this file's backward (the exact derivative of the projection above) applied to unit cotangents.
  * Writes out_rgb, out_depth [N][11] (zero for culled Gaussians, radii == 0). */
 #define HESS_P 11
+/* Rows of J = ds/dtheta (s = mean2d x, y, conic a, b, c, opacity, depth; theta = means 3, scales 3, quats 4,
+ * opacity) except the opacity row: mean2d and depth in closed form (they depend on the mean only), the conic
+ * rows as this file's backward applied to unit cotangents. */
+static void jacobian_rows(const View *v, const float *m, const ProjState *ps, double J[7][HESS_P]) {
+    const double *R = v->R, rz = ps->rz;
+    /* mean2d = (fx x rz + cx, fy y rz + cy), rz = 1 / z_safe: d/dp = (f rz, 0, -f x rz^2) (z term 0 outside
+     * (near, far), where z_safe is 1); depth = p_z */
+    const double dz_x = ps->in_depth ? -v->fx * ps->p[0] * rz * rz : 0.0;
+    const double dz_y = ps->in_depth ? -v->fy * ps->p[1] * rz * rz : 0.0;
+    for (int c = 0; c < 3; ++c) {
+        J[0][c] = v->fx * rz * R[c] + dz_x * R[6 + c];
+        J[1][c] = v->fy * rz * R[3 + c] + dz_y * R[6 + c];
+        J[6][c] = R[6 + c];
+    }
+    for (int i = 0; i < 3; ++i) {
+        float g_m2[2] = {0, 0}, g_con[3] = {0, 0, 0}, gm[3], gq[4], gs[3];
+        double gR[9] = {0}, gt[3] = {0};
+        g_con[i] = 1.0f;
+        project_backward_one(v, m, ps, g_m2, g_con, 0.0f, NULL, gm, gq, gs, gR, gt);
+        for (int c = 0; c < 3; ++c) J[2 + i][c] = gm[c];
+        for (int c = 0; c < 3; ++c) J[2 + i][3 + c] = gs[c];
+        for (int c = 0; c < 4; ++c) J[2 + i][6 + c] = gq[c];
+    }
+}
+
 void nbs_hessian_diag(int N, const float *means, const float *quats, const float *scales, const int32_t *radii,
                       const float *viewmat, const float *intr, int width, int height, float near, float far,
                       float eps2d, const float *gram, int gram_row, float *out_rgb, float *out_depth, int num_threads) {
@@ -343,19 +368,7 @@ void nbs_hessian_diag(int N, const float *means, const float *quats, const float
         project_one(&v, m, quats + 4 * (int64_t)g, scales + 3 * (int64_t)g, &ps);
         double J[7][HESS_P];
         memset(J, 0, sizeof(J));
-        static const int rows[6] = {0, 1, 2, 3, 4, 6}; /* mean2d x, y, conic a, b, c, depth (row 5: opacity) */
-        for (int i = 0; i < 6; ++i) {
-            float g_m2[2] = {0, 0}, g_con[3] = {0, 0, 0}, g_dep = 0.0f, gm[3], gq[4], gs[3];
-            double gR[9] = {0}, gt[3] = {0};
-            const int r = rows[i];
-            if (r < 2) g_m2[r] = 1.0f;
-            else if (r < 5) g_con[r - 2] = 1.0f;
-            else g_dep = 1.0f;
-            project_backward_one(&v, m, &ps, g_m2, g_con, g_dep, NULL, gm, gq, gs, gR, gt);
-            for (int c = 0; c < 3; ++c) J[r][c] = gm[c];
-            for (int c = 0; c < 3; ++c) J[r][3 + c] = gs[c];
-            for (int c = 0; c < 4; ++c) J[r][6 + c] = gq[c];
-        }
+        jacobian_rows(&v, m, &ps, J);
         J[5][10] = 1.0; /* opacity is a screen parameter itself */
         const float *row = gram + (int64_t)g * gram_row;
         double G6[6][6], G7[7][7];

@@ -95,6 +95,27 @@ void nbs_sh_forward(int N, int degree, int K, const float *means, const float *c
     }
 }
 
+/* FisherRF's SH Jacobian (fisher.sh_hessian.sh_color_jacobian): jac [N, (degree + 1)^2, C] with
+ * jac[g, k, c] = Y_k(dir_g) where colors[g, c] > 0 (the clamp is inactive), else 0; degree 0..3. */
+void nbs_sh_color_jacobian(int N, int degree, int C, const float *means, const float *campos, const float *colors,
+                           float *jac, int num_threads) {
+    const double cam[3] = {campos[0], campos[1], campos[2]};
+    const int nb = (degree + 1) * (degree + 1);
+#pragma omp parallel for NBS_THREADS(num_threads) schedule(static)
+    for (int g = 0; g < N; ++g) {
+        double basis[16];
+        basis[0] = SH_C0;
+        if (degree > 0) {
+            const Dir dir = view_dir(means + 3 * (int64_t)g, cam);
+            sh_basis(degree, dir.d[0], dir.d[1], dir.d[2], basis, NULL);
+        }
+        const float *col = colors + (int64_t)g * C;
+        float *out = jac + (int64_t)g * nb * C;
+        for (int k = 0; k < nb; ++k)
+            for (int c = 0; c < C; ++c) out[k * C + c] = col[c] > 0.0f ? (float)basis[k] : 0.0f;
+    }
+}
+
 /* g_colors [N, 3] -> g_sh0 [N, 3], g_shN [N, K, 3], g_means [N, 3], g_campos [3]. Returns 1 when out of memory. */
 int nbs_sh_backward(int N, int degree, int K, const float *means, const float *campos, const float *sh0,
                     const float *shN, const float *g_colors, float *g_sh0, float *g_shN, float *g_means,
