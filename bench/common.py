@@ -104,6 +104,14 @@ def provenance(argv: list[str], config: dict) -> dict:
             "command": " ".join([Path(sys.executable).name, "-m", *argv]), "config": config}
 
 
+def code_state() -> dict:
+    """The code a result depends on: HEAD, the tree hash of each ``CODE_TREES`` entry at HEAD and whether any
+    of them has local changes (a record made with local changes describes no commit)."""
+    dirty = _git("status", "--porcelain", "--", *CODE_TREES)
+    return {"commit": _git("rev-parse", "HEAD"), "trees": {t: _git("rev-parse", f"HEAD:{t}") for t in CODE_TREES},
+            "dirty": bool(dirty) if dirty is not None else None}
+
+
 def stale_reason(commit: str | None, dirty: bool | None = False) -> str | None:
     """Why a results file made at ``commit`` no longer describes HEAD (None when it still does): its commit is
     unknown or not an ancestor of HEAD, a code tree (``CODE_TREES``) changed since, or it had local changes."""

@@ -7,7 +7,9 @@
   dict are JSON) run with ``threads`` torch / OpenMP threads in its worker.
 - Every finished task's record, {"key", "kwargs_hash", "result", "seconds", "executor"}, is written at once
   to ``out_dir/<key>.json`` (atomically), so an interrupted sweep keeps what it finished; ``resume=True``
-  skips tasks whose record exists with the same kwargs.
+  skips tasks whose record exists with the same kwargs and was made by the same code (``bench.common.
+  code_state``: the tree hashes of nbs_edge, sims, hal, drivers, none with local changes), so a resumed
+  results file never mixes figures of older code under the current commit.
 - Executors: ``LocalExecutor(jobs)`` (spawned processes; jobs=1 runs inline), ``RayExecutor(address)``
   (``--ray ADDRESS|auto|local``; the ``[sweep]`` extra, ``ray`` imported only then; tasks are submitted as
   Ray tasks with ``num_cpus=threads``; an unreachable address is an error within ``RAY_CONNECT_TIMEOUT_S``).
@@ -31,6 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bench.common import code_state
 from nbs_edge.errors import ConfigError, NbsEdgeError
 
 RAY_CONNECT_TIMEOUT_S = 30.0
@@ -165,8 +168,16 @@ def make_executor(ray: str | None, jobs: int) -> LocalExecutor | RayExecutor:
 # --------------------------------------------------------------------------- the sweep
 
 
-def load_record(out_dir: Path, task: Task) -> dict | None:
-    """The finished record of ``task`` (same kwargs), else None."""
+def same_code(rec: dict, code: dict) -> bool:
+    """Whether ``rec`` was made by the code trees ``code`` describes (``bench.common.code_state``), both clean."""
+    made = rec.get("code") or {}
+    return bool(made.get("trees")) and made.get("trees") == code.get("trees") and made.get("dirty") is False \
+        and code.get("dirty") is False
+
+
+def load_record(out_dir: Path, task: Task, code: dict | None = None) -> dict | None:
+    """The finished record of ``task`` (same kwargs and, when ``code`` is given, made by the same code trees),
+    else None."""
     path = record_path(out_dir, task.key)
     if not path.is_file():
         return None
@@ -174,12 +185,15 @@ def load_record(out_dir: Path, task: Task) -> dict | None:
         rec = json.loads(path.read_text())
     except json.JSONDecodeError:
         return None  # a record cut short: run it again
-    return rec if rec.get("kwargs_hash") == task.kwargs_hash else None
+    if rec.get("kwargs_hash") != task.kwargs_hash:
+        return None
+    return rec if code is None or same_code(rec, code) else None
 
 
-def write_record(out_dir: Path, task: Task, result: dict, seconds: float, executor: str) -> dict:
+def write_record(out_dir: Path, task: Task, result: dict, seconds: float, executor: str,
+                 code: dict | None = None) -> dict:
     rec = {"key": task.key, "fn": task.fn, "kwargs": task.kwargs, "kwargs_hash": task.kwargs_hash,
-           "threads": task.threads, "result": result, "seconds": seconds, "executor": executor}
+           "threads": task.threads, "result": result, "seconds": seconds, "executor": executor, "code": code}
     path = record_path(out_dir, task.key)
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(rec, indent=1) + "\n")
@@ -197,10 +211,11 @@ def run_sweep(tasks: Sequence[Task], out_dir: Path, executor: LocalExecutor | Ra
     if len(set(keys)) != len(keys):
         raise ConfigError("sweep: task keys must be unique")
     out_dir.mkdir(parents=True, exist_ok=True)
+    code = code_state()  # a record is resumed only by the code trees that made it (a stale one runs again)
     records: dict[str, dict] = {}
     todo: list[Task] = []
     for t in tasks:
-        rec = load_record(out_dir, t) if resume else None
+        rec = load_record(out_dir, t, code) if resume else None
         if rec is None:
             todo.append(t)
         else:
@@ -210,7 +225,7 @@ def run_sweep(tasks: Sequence[Task], out_dir: Path, executor: LocalExecutor | Ra
     if todo:
         executor = executor or LocalExecutor(1)
         for task, result, seconds in executor.run(todo):
-            rec = write_record(out_dir, task, result, seconds, executor.name)
+            rec = write_record(out_dir, task, result, seconds, executor.name, code)
             records[task.key] = rec
             if on_record:
                 on_record(rec, False)

@@ -23,6 +23,16 @@ from bench.sweep import (
 )
 from nbs_edge.errors import ConfigError
 
+CLEAN = {"commit": "c" * 40, "trees": {"nbs_edge": "a" * 40, "sims": "b" * 40}, "dirty": False}
+
+
+@pytest.fixture(autouse=True)
+def _fixed_code_state(monkeypatch):
+    """Resume compares the code trees; the tests must not depend on this checkout's state."""
+    import bench.sweep
+
+    monkeypatch.setattr(bench.sweep, "code_state", lambda: dict(CLEAN))
+
 
 def _tasks(n: int = 4, threads: int = 1) -> list[Task]:
     return [Task(f"probe/seed={s}", "bench.sweep:probe_task", {"seed": s}, threads) for s in range(n)]
@@ -102,3 +112,25 @@ def test_ray_gives_the_same_results(tmp_path):
     local = run_sweep(_tasks(), tmp_path / "local", LocalExecutor(1))
     assert [r["result"]["trace"] for r in ray_records] == [r["result"]["trace"] for r in local]
     assert all(r["executor"] == "ray" for r in ray_records)
+
+
+def test_resume_reruns_records_of_other_or_uncommitted_code(tmp_path, monkeypatch):
+    """A record is resumed only by the code trees that made it, and never when either side had local changes."""
+    import bench.sweep
+
+    tasks = _tasks(2)
+    first = run_sweep(tasks, tmp_path, LocalExecutor(1))
+    assert first[0]["code"] == CLEAN
+    assert load_record(tmp_path, tasks[0], CLEAN) is not None
+    newer = {**CLEAN, "trees": {**CLEAN["trees"], "nbs_edge": "d" * 40}}
+    assert load_record(tmp_path, tasks[0], newer) is None
+    assert load_record(tmp_path, tasks[0], {**CLEAN, "dirty": True}) is None
+    seen: list[tuple[str, bool]] = []
+    monkeypatch.setattr(bench.sweep, "code_state", lambda: dict(newer))
+    again = run_sweep(tasks, tmp_path, LocalExecutor(1), resume=True, on_record=lambda r, old: seen.append(
+        (r["key"], old)))
+    assert [old for _, old in seen] == [False, False] and all(r["code"] == newer for r in again)
+    rec = json.loads(record_path(tmp_path, tasks[0].key).read_text())
+    del rec["code"]  # a record from before records carried their code: run again
+    record_path(tmp_path, tasks[0].key).write_text(json.dumps(rec))
+    assert load_record(tmp_path, tasks[0], newer) is None
