@@ -1,9 +1,9 @@
 """`make demo` repeated: held-out PSNR, SSIM and the geometry figures of the default run, with its spread.
 
-    python -m bench.demo [--runs 3] [--config examples/demo.toml]
+    python -m bench.demo [--runs 3] [--config examples/demo.toml] [--name demo]
 
 Runs ``nbs-edge run --mock --config CONFIG`` RUNS times one after another (each in its own interpreter, into
-runs/bench-demo/<commit>-<i>), reads each run's metrics.json and writes bench/results/demo.{json,md}: per run
+runs/bench-NAME/<commit>-<i>), reads each run's metrics.json and writes bench/results/NAME.{json,md}: per run
 PSNR, SSIM, D-ABS-O, D-ABS, surface error, wall time and the 1-minute load at its start; the mean, standard
 deviation and 95 % t-interval of the mean PSNR, set against the reference figure of issue 19 (26.4 dB: the
 mean is "lower beyond noise" only when the whole interval lies below it). The run is not seeded per repeat:
@@ -82,11 +82,12 @@ def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--config", default="examples/demo.toml")
+    ap.add_argument("--name", default="demo", help="results file stem (e.g. demo-pearson for another config)")
     args = ap.parse_args(argv)
     console = Console()
     config = {"config_file": args.config, "text": (REPO / args.config).read_text(), "runs": args.runs}
     doc = provenance(["bench.demo", *(argv if argv is not None else sys.argv[1:])], config)
-    root = REPO / "runs" / "bench-demo"
+    root = REPO / "runs" / f"bench-{args.name}"
     runs = []
     for i in range(1, args.runs + 1):
         out = root / f"{str(doc['commit'])[:10]}-{i}"
@@ -98,9 +99,9 @@ def main(argv: list[str] | None = None) -> dict:
         console.print(f"run {i}: PSNR {r['psnr']:.2f} dB, D-ABS-O {1e3 * r['d_abs_o_m']:.2f} mm, {r['wall_s']:.0f} s")
     doc = {"runs": runs, **summary(runs), **doc}
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
-    (RESULTS_DIR / "demo.json").write_text(json.dumps(doc, indent=2) + "\n")
-    write_markdown(doc, RESULTS_DIR / "demo.md")
-    console.print((RESULTS_DIR / "demo.md").read_text())
+    (RESULTS_DIR / f"{args.name}.json").write_text(json.dumps(doc, indent=2) + "\n")
+    write_markdown(doc, RESULTS_DIR / f"{args.name}.md")
+    console.print((RESULTS_DIR / f"{args.name}.md").read_text())
     return doc
 
 
