@@ -99,8 +99,8 @@ def provenance(argv: list[str], config: dict) -> dict:
     """What made a results file: commit, whether the code trees had local changes, command line, config."""
     import sys
 
-    dirty = _git("status", "--porcelain", "--", *CODE_TREES)
-    return {"commit": _git("rev-parse", "HEAD"), "dirty": bool(dirty) if dirty is not None else None,
+    code = code_state()
+    return {"commit": code["commit"], "dirty": code["dirty"],
             "command": " ".join([Path(sys.executable).name, "-m", *argv]), "config": config}
 
 
